@@ -1,0 +1,33 @@
+# The two commands of the README: `make quickstart` and `make test`.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.sgf-installed
+
+.PHONY: quickstart test lint bench clean
+
+# torch first, pinned to the CPU build: an open torch requirement would pull a CUDA build of several GB.
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[dev,ray]'
+	touch $(STAMP)
+
+quickstart: $(STAMP)
+	$(BIN)/python -m stages.quickstart
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/lint-imports
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/lint-imports
+
+bench: $(STAMP)
+	$(BIN)/sgf bench envs
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

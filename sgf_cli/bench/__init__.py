@@ -1,0 +1,1 @@
+"""Benchmarks that print tables: speed measured side by side in one run."""

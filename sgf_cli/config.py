@@ -1,0 +1,229 @@
+"""Typed parameter models, one per params.yaml section, overridable from the command line.
+
+Precedence, lowest first: the dataclass defaults, params.yaml, `--set section.key=value`, explicit
+flags. An unknown key or a value of the wrong type fails before any work, naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+from sgf_cli.errors import SgfError
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    name: str = "rendezvous"
+    n_agents: int = 5
+    params: dict = field(default_factory=dict)  # any task constant, e.g. {max_steps: 100}
+
+
+@dataclass(frozen=True)
+class TrainExpertConfig:
+    expert: str = "mappo"  # mappo | scripted (the task's rule or law, no training)
+    iterations: int = 150
+    num_envs: int = 64
+    rollout_steps: int = 100
+    epochs: int = 5
+    minibatches: int = 4
+    lr: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    entropy_coef: float = 0.0
+    hidden: int = 64
+    seed: int = 0
+    eval_episodes: int = 100
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    expert: str = "data/expert"  # a checkpoint folder or file, or 'scripted'
+    episodes: int = 100
+    seed: int = 1
+    deterministic: bool = True
+    with_obs: bool = False
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    group: str = "D4"
+    approximate: bool = False
+    check: int = 0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    algo: str = "ma-airl"  # ma-gail | ma-airl
+    sgda: bool = True
+    sad: bool = True
+    n_demos: int = 100
+    demo_unit: str = "transitions"  # transitions | episodes
+    iterations: int = 100
+    num_envs: int = 32
+    rollout_steps: int = 100
+    disc_steps: int = 4
+    disc_batch: int = 512
+    disc_lr: float = 3e-4
+    lr: float = 3e-4
+    hidden: int = 64
+    shared_disc: bool = False
+    disc_input: str = "obs"  # obs | state
+    gail_reward: str = "logit"  # logit (log D - log(1-D)) | neg_log (-log(1-D))
+    state_only: bool = False
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    episodes: int = 100
+    seed: int = 12345
+    deterministic: bool = True
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    pairs: int = 8  # recorded input/output pairs deploy re-checks
+
+
+@dataclass(frozen=True)
+class DeployConfig:
+    backend: str = "sim"  # rosbridge | sim
+    url: str = "ws://127.0.0.1:9090"
+    robots: int = 5
+    config: str = ""  # a fleet YAML; empty: --robots N Limos on the default topics
+    duration: float = 30.0
+    rate: float = 20.0
+    arm: bool = False
+    seed: int = 0
+
+
+T = TypeVar("T")
+
+SECTIONS: dict[str, type] = {
+    "task": TaskConfig,
+    "train_expert": TrainExpertConfig,
+    "collect": CollectConfig,
+    "augment": AugmentConfig,
+    "train": TrainConfig,
+    "evaluate": EvaluateConfig,
+    "export": ExportConfig,
+    "deploy": DeployConfig,
+}
+
+
+def read_params(path: str | Path | None) -> dict[str, Any]:
+    """The whole params file as a dict ({} when no file is given)."""
+    if path is None:
+        return {}
+    p = Path(path)
+    if not p.is_file():
+        raise SgfError(f"params: no such file {str(p)!r}")
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise SgfError(f"params: {p} is not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise SgfError(f"params: {p} must hold a mapping of sections")
+    return data
+
+
+def parse_sets(sets: list[str] | None) -> dict[str, dict[str, Any]]:
+    """['train.n_demos=300', ...] -> {'train': {'n_demos': 300}}; values parsed as YAML scalars."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in sets or []:
+        if "=" not in item or "." not in item.split("=", 1)[0]:
+            raise SgfError(f"--set: expected section.key=value, got {item!r}")
+        key, raw = item.split("=", 1)
+        section, name = key.split(".", 1)
+        out.setdefault(section, {})[name] = yaml.safe_load(raw) if raw != "" else ""
+    return out
+
+
+def build(cls: type[T], section: str, *layers: dict[str, Any] | None) -> T:
+    """Merge the layers (lowest first) over the defaults of `cls`, checking every key and type."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    hints = typing.get_type_hints(cls)
+    values: dict[str, Any] = {}
+    for layer in layers:
+        for key, value in (layer or {}).items():
+            if value is None:
+                continue
+            if key not in fields:
+                raise SgfError(f"{section}.{key}: unknown parameter; known: {', '.join(fields)}")
+            values[key] = _coerce(f"{section}.{key}", hints[key], value)
+    return cls(**values)
+
+
+def load(cls: type[T], section: str, params_file: str | Path | None, sets: list[str] | None = None,
+         **flags: Any) -> T:
+    """The config of one section from params.yaml, then --set, then explicit flags."""
+    data = read_params(params_file)
+    sec = data.get(section) or {}
+    if not isinstance(sec, dict):
+        raise SgfError(f"{section}: must be a mapping in the params file")
+    set_layer = parse_sets(sets)
+    for s in set_layer:
+        if s not in SECTIONS:
+            raise SgfError(f"--set: unknown section {s!r}; known: {', '.join(SECTIONS)}")
+    return build(cls, section, sec, set_layer.get(section), flags)
+
+
+def validate_file(params_file: str | Path) -> None:
+    """Check every section of a params file (unknown sections and keys, types) before any work."""
+    data = read_params(params_file)
+    for section, body in data.items():
+        if section not in SECTIONS:
+            continue  # other tools' sections (e.g. grid) are checked by their owners
+        build(SECTIONS[section], section, body if isinstance(body, dict) else {})
+
+
+def _coerce(key: str, hint: Any, value: Any) -> Any:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _coerce(key, args[0], value)
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise SgfError(f"{key}: expected true or false, got {value!r}")
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise SgfError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SgfError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise SgfError(f"{key}: expected a string, got {value!r}")
+        return value
+    if hint is dict or origin is dict:
+        if not isinstance(value, dict):
+            raise SgfError(f"{key}: expected a mapping, got {value!r}")
+        return dict(value)
+    if hint is list or origin is list:
+        if not isinstance(value, list):
+            raise SgfError(f"{key}: expected a list, got {value!r}")
+        return list(value)
+    return value
+
+
+def make_task(cfg: TaskConfig):
+    """The task a TaskConfig names (the config layer's one bridge to the library)."""
+    from sgf_cli.envs import TaskParamError, get_task
+
+    try:
+        return get_task(cfg.name, n_agents=cfg.n_agents, **cfg.params)
+    except TaskParamError as e:
+        raise SgfError(f"task.{e}") from None

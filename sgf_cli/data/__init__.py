@@ -1,0 +1,1 @@
+"""The Parquet demo format: schema, writer, reader, validation."""

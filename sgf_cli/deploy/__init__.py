@@ -1,0 +1,1 @@
+"""ONNX export, policy runner, safety filter, fleet backends, the stand-in fleet."""

@@ -1,0 +1,206 @@
+"""What every task implements, and the pieces the tasks share.
+
+A task is a frozen dataclass of its constants (defaults are DESIGN §3's values) with pure functions
+over a frozen state of batched tensors: [B, ...] for B worlds of N agents. Nothing in a step loops
+over worlds or agents in Python.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar, TypeVar
+
+import torch
+
+from sgf_cli.symmetry import DihedralGroup, Feature, Layout, Layouts, dihedral
+
+
+class TaskParamError(ValueError):
+    """A task parameter is out of range; the message starts with the parameter's name."""
+
+
+S = TypeVar("S")
+
+
+def replace_where(mask: torch.Tensor, old: S, new: S) -> S:
+    """A state whose worlds under `mask` [B] come from `new` (a state of mask.sum() worlds)."""
+    changes = {}
+    for f in dataclasses.fields(old):  # type: ignore[arg-type]
+        x = getattr(old, f.name).clone()
+        x[mask] = getattr(new, f.name)
+        changes[f.name] = x
+    return dataclasses.replace(old, **changes)  # type: ignore[type-var]
+
+
+def select(state: S, index: torch.Tensor | slice | int) -> S:
+    """The worlds of a state picked by `index` along the batch axis."""
+    return dataclasses.replace(  # type: ignore[type-var]
+        state, **{f.name: getattr(state, f.name)[index] for f in dataclasses.fields(state)}  # type: ignore[arg-type]
+    )
+
+
+@dataclass(frozen=True)
+class Task(ABC):
+    """The interface of a task. Subclasses are frozen dataclasses whose fields are the constants."""
+
+    name: ClassVar[str]
+    exact_group_n: ClassVar[int] = 4  # the square arena centred at the origin is D4-symmetric
+    may_be_infinite: ClassVar[tuple[str, ...]] = ()
+
+    n_agents: int = 10
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.n_agents, int) or isinstance(self.n_agents, bool) or self.n_agents < 2:
+            raise TaskParamError(f"n_agents: {self.name} needs an integer of at least 2 agents, got {self.n_agents!r}")
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, (int, float)) and not math.isfinite(v) and f.name not in self.may_be_infinite:
+                raise TaskParamError(f"{f.name}: must be finite, got {v!r}")
+        self.validate()
+
+    # -- parameters -------------------------------------------------------------------------
+    def validate(self) -> None:
+        """Raise TaskParamError naming the first bad constant."""
+
+    def _positive(self, *names: str) -> None:
+        for n in names:
+            v = getattr(self, n)
+            if not v > 0:
+                raise TaskParamError(f"{n}: must be positive for {self.name}, got {v!r}")
+
+    def params(self) -> dict[str, Any]:
+        """Every constant, for metadata and for re-creating the task."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    # -- symmetry ---------------------------------------------------------------------------
+    @property
+    def group(self) -> DihedralGroup:
+        """The exact symmetry group of the task."""
+        return dihedral(self.exact_group_n)
+
+    def is_exact_symmetry(self, group: DihedralGroup) -> bool:
+        """D_n is a subgroup of D_m (same reflection axis at index n) exactly when n divides m."""
+        return self.exact_group_n % group.n == 0
+
+    def require_symmetry(self, group: DihedralGroup, approximate: bool = False) -> DihedralGroup:
+        if not approximate and not self.is_exact_symmetry(group):
+            raise TaskParamError(
+                f"group: {group.name} is not an exact symmetry of {self.name} (its group is {self.group.name}); "
+                "accept an approximate symmetry explicitly to use it"
+            )
+        return group
+
+    # -- sizes ------------------------------------------------------------------------------
+    @property
+    @abstractmethod
+    def layouts(self) -> Layouts: ...
+
+    @property
+    def obs_dim(self) -> int:
+        return self.layouts.obs.dim
+
+    @property
+    def act_dim(self) -> int:
+        return self.layouts.action.dim
+
+    @property
+    def state_dim(self) -> int:
+        return self.layouts.state.dim
+
+    @property
+    @abstractmethod
+    def horizon(self) -> int: ...
+
+    # -- dynamics (pure) --------------------------------------------------------------------
+    @abstractmethod
+    def reset(self, generator: torch.Generator, batch: int) -> Any: ...
+
+    @abstractmethod
+    def step(self, state: Any, action: torch.Tensor) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(next state, reward [B, N], terminated [B], truncated [B])."""
+
+    @abstractmethod
+    def observe(self, state: Any) -> torch.Tensor:
+        """[B, N, obs_dim]: the one observation function of training, evaluation and deployment."""
+
+    @abstractmethod
+    def global_state(self, state: Any) -> torch.Tensor:
+        """[B, state_dim]: everything but the clock, in the state layout."""
+
+    @abstractmethod
+    def state_from_vector(self, vec: torch.Tensor, t: torch.Tensor | None = None) -> Any: ...
+
+    # -- policies ---------------------------------------------------------------------------
+    @abstractmethod
+    def scripted_action(self, state: Any, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The task's scripted law or rule, [B, N, act_dim]."""
+
+    def random_action(self, state: Any, generator: torch.Generator | None = None) -> torch.Tensor:
+        b = self.global_state(state).shape[0]
+        return torch.rand(b, self.n_agents, self.act_dim, generator=generator) * 2.0 - 1.0
+
+    # -- symmetry of states -----------------------------------------------------------------
+    def transform_state(self, state: Any, g: int | torch.Tensor) -> Any:
+        vec = self.layouts.state.transform(self.global_state(state), self.group, g)
+        return self.state_from_vector(vec, state.t)
+
+    def transform_action(self, action: torch.Tensor, g: int | torch.Tensor) -> torch.Tensor:
+        if isinstance(g, torch.Tensor) and g.dim() == 1:
+            g = g[:, None]
+        return self.layouts.action.transform(action, self.group, g)
+
+
+# -- shared pieces ---------------------------------------------------------------------------
+
+
+def point_mass_step(
+    p: torch.Tensor, v: torch.Tensor, a: torch.Tensor, *, dt: float, damping: float, a_max: float,
+    v_max: float, half: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """DESIGN §3.1: damped double integrator, speed clip, walls that stop the outward velocity."""
+    v = (1.0 - damping) * v + (a_max * dt) * a.clamp(-1.0, 1.0)
+    speed2 = (v * v).sum(-1, keepdim=True)
+    v = v * torch.where(speed2 > v_max * v_max, v_max / speed2.clamp_min(1e-30).sqrt(), 1.0)
+    p = p + v * dt
+    hit_hi, hit_lo = p > half, p < -half
+    p = p.clamp(-half, half)
+    v = torch.where((hit_hi & (v > 0)) | (hit_lo & (v < 0)), 0.0, v)
+    return p, v
+
+
+def neighbour_order(rel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest-first order of the other agents. rel [B, N, N, 2] is p_j - p_i (row i, column j).
+    Returns (index [B, N, N-1] of the others, their distances [B, N, N-1]). Distances are
+    invariant under the group, so the order is too and observe stays equivariant."""
+    n = rel.shape[1]
+    dist = rel.norm(dim=-1)
+    eye = torch.eye(n, dtype=torch.bool, device=rel.device)
+    order = dist.masked_fill(eye, math.inf).argsort(dim=-1, stable=True)[..., : n - 1]
+    return order, dist.gather(-1, order)
+
+
+def gather_neighbours(x: torch.Tensor, order: torch.Tensor) -> torch.Tensor:
+    """x [B, N, N, F] (row i, column j) -> [B, N, N-1, F] in the given order."""
+    return x.gather(2, order.unsqueeze(-1).expand(*order.shape, x.shape[-1]))
+
+
+def neighbour_features(count: int, prefix: str = "nb") -> tuple[Feature, ...]:
+    """Layout of (relative position, relative velocity, distance) for `count` neighbours."""
+    out: list[Feature] = []
+    for k in range(count):
+        out += [Feature(f"{prefix}{k}.rel_pos", "vector"), Feature(f"{prefix}{k}.rel_vel", "vector"),
+                Feature(f"{prefix}{k}.dist", "scalar")]
+    return tuple(out)
+
+
+def uniform(generator: torch.Generator, shape: tuple[int, ...], half: float) -> torch.Tensor:
+    return (torch.rand(shape, generator=generator) * 2.0 - 1.0) * half
+
+
+__all__ = [
+    "Layout", "Task", "TaskParamError", "gather_neighbours", "neighbour_features", "neighbour_order",
+    "point_mass_step", "replace_where", "select", "uniform",
+]

@@ -1,0 +1,177 @@
+"""Pursuit (DESIGN §3.3): point-mass pursuers chase a faster Voronoi evader.
+
+The evader's cell is the arena square clipped by the bisector half-planes against the pursuers it
+senses. Only the cell's edge on the bisector with the closest pursuer c matters, and that edge is
+the interval of the bisector line that satisfies every other half-plane: one batched min/max over
+the constraints, with no polygon clipping loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import torch
+
+from sgf_cli.envs.base import (
+    Task,
+    TaskParamError,
+    gather_neighbours,
+    neighbour_features,
+    neighbour_order,
+    point_mass_step,
+    uniform,
+)
+from sgf_cli.symmetry import Feature, Layout, Layouts
+
+
+@dataclass(frozen=True)
+class PursuitState:
+    pos: torch.Tensor  # [B, N, 2] pursuers
+    vel: torch.Tensor  # [B, N, 2]
+    evader_pos: torch.Tensor  # [B, 2]
+    evader_vel: torch.Tensor  # [B, 2]
+    t: torch.Tensor  # [B]
+
+
+def control_edge(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sense: float = math.inf):
+    """The evader's Voronoi edge against its closest sensed pursuer.
+
+    Returns (xi [B, 2] = p_c - p_e, L_r [B], l [B], seen [B] bool): the edge length and the
+    distance from its endpoint on the -eta_v side to the midpoint m of e and c.
+    """
+    xi_all = pursuers - evader[:, None, :]
+    dist = xi_all.norm(dim=-1)
+    seen = dist <= sense
+    c = dist.masked_fill(~seen, math.inf).argmin(dim=-1)
+    xi = xi_all.gather(1, c[:, None, None].expand(-1, 1, 2))[:, 0]
+    dxi = xi.norm(dim=-1).clamp_min(1e-12)
+    eta_h = xi / dxi[:, None]
+    eta_v = torch.stack([-eta_h[:, 1], eta_h[:, 0]], -1)
+    m = evader + 0.5 * xi
+    # Half-planes n.x <= b: bisectors against the other sensed pursuers, then the four walls.
+    nb = (xi_all * (evader[:, None, :] + 0.5 * xi_all)).sum(-1)
+    walls = torch.tensor([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], dtype=evader.dtype)
+    normals = torch.cat([xi_all, walls.expand(evader.shape[0], 4, 2)], dim=1)
+    bounds = torch.cat([nb, torch.full((evader.shape[0], 4), half, dtype=evader.dtype)], dim=1)
+    active = torch.cat([seen & (torch.arange(dist.shape[1])[None, :] != c[:, None]),
+                        torch.ones(evader.shape[0], 4, dtype=torch.bool)], dim=1)
+    # Along m + t*eta_v each constraint reads t*(n.eta_v) <= b - n.m.
+    slope = (normals * eta_v[:, None, :]).sum(-1)
+    room = bounds - (normals * m[:, None, :]).sum(-1)
+    eps = 1e-9
+    t_ratio = room / torch.where(slope.abs() > eps, slope, 1.0)
+    t_hi = t_ratio.masked_fill(~(active & (slope > eps)), math.inf).amin(dim=-1)
+    t_lo = t_ratio.masked_fill(~(active & (slope < -eps)), -math.inf).amax(dim=-1)
+    t_hi, t_lo = t_hi.clamp(min=0.0), t_lo.clamp(max=0.0)  # m lies on the edge; guard rounding
+    return xi, t_hi - t_lo, -t_lo, seen.any(dim=-1)
+
+
+def evader_direction(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sense: float = math.inf):
+    """Unit heading of the 'line of control' rule (Zhou et al. 2016), zero with nobody sensed."""
+    xi, edge, l, seen = control_edge(evader, pursuers, half, sense)
+    dxi = xi.norm(dim=-1).clamp_min(1e-12)
+    eta_h = xi / dxi[:, None]
+    eta_v = torch.stack([-eta_h[:, 1], eta_h[:, 0]], -1)
+    alpha_h = -0.5 * edge
+    alpha_v = (l * l - (edge - l) ** 2) / (2.0 * dxi)
+    d = alpha_h[:, None] * eta_h - alpha_v[:, None] * eta_v
+    norm = torch.sqrt(alpha_h**2 + alpha_v**2).clamp_min(1e-12)
+    return torch.where(seen[:, None], d / norm[:, None], 0.0)
+
+
+@dataclass(frozen=True)
+class Pursuit(Task):
+    name = "pursuit"
+    may_be_infinite = ("sense_radius",)
+
+    n_agents: int = 10
+    arena: float = 100.0
+    dt: float = 0.1
+    damping: float = 0.1
+    a_max: float = 10.0
+    v_max: float = 10.0
+    evader_speed: float = 15.0
+    sense_radius: float = math.inf
+    r_o: float = 20.0
+    r_c: float = 40.0  # neighbour scale of the other pursuers' features, as in rendezvous
+    capture_radius: float = 1.0
+    max_steps: int = 500
+    init_half: float = 45.0
+
+    def validate(self) -> None:
+        self._positive("arena", "dt", "a_max", "v_max", "evader_speed", "sense_radius", "r_o", "r_c", "capture_radius",
+                       "max_steps", "init_half")
+        if not 0.0 <= self.damping < 1.0:
+            raise TaskParamError(f"damping: must lie in [0, 1), got {self.damping!r}")
+        if self.init_half > self.arena / 2:
+            raise TaskParamError(f"init_half: must not exceed arena/2 = {self.arena / 2}, got {self.init_half!r}")
+
+    @property
+    def half(self) -> float:
+        return self.arena / 2
+
+    @property
+    def horizon(self) -> int:
+        return self.max_steps
+
+    @cached_property
+    def layouts(self) -> Layouts:
+        n = self.n_agents
+        return Layouts(
+            state=Layout((Feature("pos", "vector", n), Feature("vel", "vector", n),
+                          Feature("evader_pos", "vector"), Feature("evader_vel", "vector"))),
+            obs=Layout((Feature("pos", "vector"), Feature("vel", "vector"), Feature("evader.rel_pos", "vector"),
+                        Feature("evader.rel_vel", "vector"), Feature("evader.dist", "scalar"))
+                       + neighbour_features(n - 1)),
+            action=Layout((Feature("accel", "vector"),)),
+        )
+
+    def reset(self, generator: torch.Generator, batch: int) -> PursuitState:
+        pos = uniform(generator, (batch, self.n_agents, 2), self.init_half)
+        ev = uniform(generator, (batch, 2), self.init_half)
+        return PursuitState(pos, torch.zeros_like(pos), ev, torch.zeros_like(ev), torch.zeros(batch, dtype=torch.long))
+
+    def step(self, state: PursuitState, action: torch.Tensor):
+        # The evader moves first, on the pursuers' positions at time t.
+        heading = evader_direction(state.evader_pos, state.pos, self.half, self.sense_radius)
+        ev = (state.evader_pos + (self.evader_speed * self.dt) * heading).clamp(-self.half, self.half)
+        ev_vel = (ev - state.evader_pos) / self.dt
+        pos, vel = point_mass_step(state.pos, state.vel, action, dt=self.dt, damping=self.damping,
+                                   a_max=self.a_max, v_max=self.v_max, half=self.half)
+        t = state.t + 1
+        d_min = (pos - ev[:, None, :]).norm(dim=-1).amin(dim=-1)
+        reward = (-(d_min.clamp(max=self.r_o) / self.r_o))[:, None].expand(-1, self.n_agents)
+        terminated = d_min < self.capture_radius
+        truncated = (t >= self.max_steps) & ~terminated
+        return PursuitState(pos, vel, ev, ev_vel, t), reward, terminated, truncated
+
+    def observe(self, state: PursuitState) -> torch.Tensor:
+        b, n = state.pos.shape[:2]
+        rel_p = state.pos[:, None, :, :] - state.pos[:, :, None, :]
+        rel_v = state.vel[:, None, :, :] - state.vel[:, :, None, :]
+        order, dist = neighbour_order(rel_p)
+        nb = torch.cat([gather_neighbours(rel_p, order) / self.r_c, gather_neighbours(rel_v, order) / self.v_max,
+                        dist.unsqueeze(-1) / self.r_c], dim=-1)
+        e_rel = state.evader_pos[:, None, :] - state.pos
+        e_vel = state.evader_vel[:, None, :] - state.vel
+        e_dist = e_rel.norm(dim=-1, keepdim=True)
+        return torch.cat([state.pos / self.half, state.vel / self.v_max, e_rel / self.r_o, e_vel / self.v_max,
+                          e_dist / self.r_o, nb.reshape(b, n, -1)], dim=-1)
+
+    def global_state(self, state: PursuitState) -> torch.Tensor:
+        b = state.pos.shape[0]
+        return torch.cat([state.pos.reshape(b, -1), state.vel.reshape(b, -1), state.evader_pos, state.evader_vel], -1)
+
+    def state_from_vector(self, vec: torch.Tensor, t: torch.Tensor | None = None) -> PursuitState:
+        b, n = vec.shape[0], self.n_agents
+        pos, vel = vec[:, : 2 * n].reshape(b, n, 2), vec[:, 2 * n : 4 * n].reshape(b, n, 2)
+        ev, ev_vel = vec[:, 4 * n : 4 * n + 2], vec[:, 4 * n + 2 : 4 * n + 4]
+        return PursuitState(pos, vel, ev, ev_vel, torch.zeros(b, dtype=torch.long) if t is None else t)
+
+    def scripted_action(self, state: PursuitState, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Steer the velocity straight at the evader (plain acceleration overshoots)."""
+        to_e = state.evader_pos[:, None, :] - state.pos
+        u = to_e / to_e.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        return ((self.v_max * u - (1.0 - self.damping) * state.vel) / (self.a_max * self.dt)).clamp(-1.0, 1.0)

@@ -1,0 +1,67 @@
+"""An auto-resetting batch of B worlds over a task: the environment training and rollouts use."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from sgf_cli.envs.base import Task, replace_where
+
+
+@dataclass(frozen=True)
+class StepOut:
+    """One step of B worlds. On a world that ended, `final_*` hold its last observation and global
+    state (for bootstrapping a truncated episode) while `obs`/`state` already show the new episode."""
+
+    obs: torch.Tensor  # [B, N, obs_dim]
+    reward: torch.Tensor  # [B, N]
+    terminated: torch.Tensor  # [B]
+    truncated: torch.Tensor  # [B]
+    final_obs: torch.Tensor  # [B, N, obs_dim]
+    final_global: torch.Tensor  # [B, state_dim]
+    episode_return: torch.Tensor  # [B] return of the episode that ended here (else 0)
+    episode_length: torch.Tensor  # [B]
+
+
+class VecEnv:
+    """Owns the state and the random generator; everything else is the task's pure functions."""
+
+    def __init__(self, task: Task, num_envs: int, seed: int = 0):
+        if num_envs < 1:
+            raise ValueError(f"num_envs: must be at least 1, got {num_envs}")
+        self.task, self.num_envs = task, num_envs
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.state: Any = None
+        self._ret = torch.zeros(num_envs)
+
+    def reset(self) -> torch.Tensor:
+        self.state = self.task.reset(self.generator, self.num_envs)
+        self._ret = torch.zeros(self.num_envs)
+        return self.task.observe(self.state)
+
+    def global_state(self) -> torch.Tensor:
+        return self.task.global_state(self.state)
+
+    def step(self, action: torch.Tensor) -> StepOut:
+        state, reward, term, trunc = self.task.step(self.state, action)
+        obs = self.task.observe(state)
+        done = term | trunc
+        self._ret = self._ret + reward[:, 0]
+        ep_ret = torch.where(done, self._ret, 0.0)
+        ep_len = torch.where(done, state.t, 0)
+        final_obs, final_global = obs, self.task.global_state(state)
+        if bool(done.any()):
+            fresh = self.task.reset(self.generator, int(done.sum()))
+            state = replace_where(done, state, fresh)
+            obs = self.task.observe(state)
+            self._ret = torch.where(done, 0.0, self._ret)
+        self.state = state
+        return StepOut(obs, reward, term, trunc, final_obs, final_global, ep_ret, ep_len)
+
+    def get_rng_state(self) -> torch.Tensor:
+        return self.generator.get_state()
+
+    def set_rng_state(self, s: torch.Tensor) -> None:
+        self.generator.set_state(s)

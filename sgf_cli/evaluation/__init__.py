@@ -1,0 +1,1 @@
+"""Evaluation on the true reward, reward-recovery analysis, figures."""

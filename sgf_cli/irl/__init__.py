@@ -1,0 +1,1 @@
+"""Discriminators (GAIL, AIRL), the SAD loss, the adversarial trainer."""

@@ -1,0 +1,1 @@
+"""MAPPO: expert training and the generator inside IRL."""

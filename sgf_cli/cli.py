@@ -24,7 +24,7 @@ app = typer.Typer(
 bench_app = typer.Typer(help="Benchmarks that print tables.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 
-ParamsOpt = Annotated[Path | None, typer.Option("--params", help="params.yaml to read (default: ./params.yaml if present).")]
+ParamsOpt = Annotated[Path | None, typer.Option("--params", help="params.yaml to read (default: ./params.yaml).")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override any key: section.key=value (repeatable).")]
 TaskOpt = Annotated[str | None, typer.Option("--task", help="rendezvous | pursuit | vicsek (task.name).")]
 AgentsOpt = Annotated[int | None, typer.Option("--n-agents", help="Number of agents (task.n_agents).")]

@@ -22,7 +22,7 @@ class DihedralGroup:
     n: int
 
     def __post_init__(self) -> None:
-        if not isinstance(self.n, int) or self.n < 1:
+        if not isinstance(self.n, int) or isinstance(self.n, bool) or self.n < 1:
             raise ValueError(f"group: D_n needs an integer n >= 1, got n={self.n!r}")
 
     @property
@@ -102,6 +102,8 @@ _CACHE: dict[int, DihedralGroup] = {}
 
 
 def _dihedral(n: int) -> DihedralGroup:
+    if type(n) is not int:  # 2.0 or True would hit the cache of D2 / D1: validate instead
+        return DihedralGroup(n)
     if n not in _CACHE:
         _CACHE[n] = DihedralGroup(n)
     return _CACHE[n]

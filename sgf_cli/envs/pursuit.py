@@ -42,11 +42,13 @@ def control_edge(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sens
     distance from its endpoint on the -eta_v side to the midpoint m of e and c.
     """
     xi_all = pursuers - evader[:, None, :]
-    dist = xi_all.norm(dim=-1)
+    # sqrt of the sum of squares, not .norm(): norm rounds (x, y) and (y, x) differently, which breaks
+    # the exact D4 symmetry where the edge is ill-conditioned (near-parallel bisectors).
+    dist = (xi_all * xi_all).sum(-1).sqrt()
     seen = dist <= sense
     c = dist.masked_fill(~seen, math.inf).argmin(dim=-1)
     xi = xi_all.gather(1, c[:, None, None].expand(-1, 1, 2))[:, 0]
-    dxi = xi.norm(dim=-1).clamp_min(1e-12)
+    dxi = dist.gather(1, c[:, None])[:, 0].clamp_min(1e-12)
     eta_h = xi / dxi[:, None]
     eta_v = torch.stack([-eta_h[:, 1], eta_h[:, 0]], -1)
     m = evader + 0.5 * xi
@@ -55,8 +57,9 @@ def control_edge(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sens
     walls = torch.tensor([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], dtype=evader.dtype)
     normals = torch.cat([xi_all, walls.expand(evader.shape[0], 4, 2)], dim=1)
     bounds = torch.cat([nb, torch.full((evader.shape[0], 4), half, dtype=evader.dtype)], dim=1)
-    active = torch.cat([seen & (torch.arange(dist.shape[1])[None, :] != c[:, None]),
-                        torch.ones(evader.shape[0], 4, dtype=torch.bool)], dim=1)
+    # A pursuer on the very spot of c (both clipped into a corner) repeats c's bisector: leave it out.
+    twin = (xi_all == xi[:, None, :]).all(-1)
+    active = torch.cat([seen & ~twin, torch.ones(evader.shape[0], 4, dtype=torch.bool)], dim=1)
     # Along m + t*eta_v each constraint reads t*(n.eta_v) <= b - n.m.
     slope = (normals * eta_v[:, None, :]).sum(-1)
     room = bounds - (normals * m[:, None, :]).sum(-1)
@@ -71,14 +74,15 @@ def control_edge(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sens
 def evader_direction(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sense: float = math.inf):
     """Unit heading of the 'line of control' rule (Zhou et al. 2016), zero with nobody sensed."""
     xi, edge, l, seen = control_edge(evader, pursuers, half, sense)
-    dxi = xi.norm(dim=-1).clamp_min(1e-12)
+    dxi = (xi * xi).sum(-1).sqrt().clamp_min(1e-12)
     eta_h = xi / dxi[:, None]
     eta_v = torch.stack([-eta_h[:, 1], eta_h[:, 0]], -1)
     alpha_h = -0.5 * edge
     alpha_v = (l * l - (edge - l) ** 2) / (2.0 * dxi)
     d = alpha_h[:, None] * eta_h - alpha_v[:, None] * eta_v
     norm = torch.sqrt(alpha_h**2 + alpha_v**2).clamp_min(1e-12)
-    return torch.where(seen[:, None], d / norm[:, None], 0.0)
+    # A pursuer exactly on the evader has no bisector (the edge comes out infinite, d NaN): stay put.
+    return torch.where((seen & (xi.abs().amax(-1) > 0))[:, None], d / norm[:, None], 0.0)
 
 
 @dataclass(frozen=True)

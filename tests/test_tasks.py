@@ -1,0 +1,308 @@
+"""The three tasks as DESIGN §3 defines them: sizes, dynamics, rewards, observations, scripted laws,
+and the auto-resetting vector env."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from conftest import TASK_NAMES, random_actions, random_state
+
+from sgf_cli.envs import get_task, make, task_from_params
+from sgf_cli.envs.base import point_mass_step, select
+from sgf_cli.envs.pursuit import PursuitState
+from sgf_cli.envs.rendezvous import RendezvousState
+from sgf_cli.envs.vicsek import VicsekState
+from sgf_cli.evaluation.rollout import random_policy, rollout, scripted_policy
+
+DIMS = {  # (obs_dim, act_dim, state_dim, horizon) as DESIGN §3 counts them
+    "rendezvous": lambda n: (4 + 5 * (n - 1), 2, 4 * n, 200),
+    "pursuit": lambda n: (9 + 5 * (n - 1), 2, 4 * n + 4, 500),
+    "vicsek": lambda n: (2 + 5 * (n - 1), 1, 4 * n, 300),
+}
+
+
+@pytest.mark.parametrize("n", [2, 5, 10, 20])
+def test_sizes_and_layouts(task_name, n):
+    task = get_task(task_name, n_agents=n)
+    obs_dim, act_dim, state_dim, horizon = DIMS[task_name](n)
+    assert (task.obs_dim, task.act_dim, task.state_dim, task.horizon) == (obs_dim, act_dim, state_dim, horizon)
+    assert task.group.name == "D4"
+    gen = torch.Generator().manual_seed(0)
+    s = task.reset(gen, 3)
+    assert task.observe(s).shape == (3, n, obs_dim) and task.observe(s).dtype == torch.float32
+    assert task.global_state(s).shape == (3, state_dim)
+    assert (s.t == 0).all()
+    for act in (task.scripted_action(s, gen), task.random_action(s, gen)):
+        assert act.shape == (3, n, act_dim)
+    _, r, te, tr = task.step(s, task.random_action(s, gen))
+    assert r.shape == (3, n) and te.shape == (3,) and tr.shape == (3,) and te.dtype == tr.dtype == torch.bool
+
+
+def test_params_round_trip(task_name):
+    task = get_task(task_name, n_agents=7)
+    again = task_from_params({"name": task_name, **task.params()})
+    assert again == task and again.params()["n_agents"] == 7
+
+
+def test_state_vector_round_trip(task_name):
+    task = get_task(task_name, n_agents=6)
+    gen = torch.Generator().manual_seed(3)
+    for s in (task.reset(gen, 16), random_state(task, gen, 16)):
+        back = task.state_from_vector(task.global_state(s), s.t)
+        for name, x in vars(s).items():
+            y = getattr(back, name)
+            if task_name == "vicsek" and name == "pos":  # the seam +50 is stored as -50
+                x, y = task.min_image(x), task.min_image(y)
+            assert torch.equal(x, y), name
+        assert (task.state_from_vector(task.global_state(s)).t == 0).all()
+
+
+def test_resets_follow_the_design():
+    gen = torch.Generator().manual_seed(0)
+    r = get_task("rendezvous").reset(gen, 512)
+    assert r.pos.abs().max() <= 45 and r.pos.abs().max() > 44 and (r.vel == 0).all()
+    p = get_task("pursuit").reset(gen, 512)
+    assert p.pos.abs().max() <= 45 and p.evader_pos.abs().max() <= 45 and (p.vel == 0).all()
+    v = get_task("vicsek").reset(gen, 512)
+    assert v.pos.abs().max() <= 50
+    torch.testing.assert_close(v.heading.norm(dim=-1), torch.ones(512, 10))
+    # Headings cover the circle.
+    ang = torch.atan2(v.heading[..., 1], v.heading[..., 0])
+    assert ang.min() < -3.0 and ang.max() > 3.0
+
+
+# -- dynamics ---------------------------------------------------------------------------------
+
+
+def test_point_mass_step():
+    kw = dict(dt=0.1, damping=0.1, a_max=10.0, v_max=10.0, half=50.0)
+    p = torch.tensor([[0.0, 0.0], [49.9, 0.0], [0.0, -50.0], [0.0, 0.0]])
+    v = torch.tensor([[1.0, 2.0], [5.0, 3.0], [2.0, -4.0], [9.0, 9.0]])
+    a = torch.tensor([[0.5, -2.0], [1.0, 0.0], [0.0, -1.0], [1.0, 1.0]])
+    p2, v2 = point_mass_step(p, v, a, **kw)
+    # Free: v <- 0.9 v + 10 * 0.1 * clip(a); p <- p + 0.1 v.
+    torch.testing.assert_close(v2[0], torch.tensor([1.4, 0.8]))
+    torch.testing.assert_close(p2[0], torch.tensor([0.14, 0.08]))
+    # Wall at x = 50: position clipped, outward component stopped, the other kept.
+    torch.testing.assert_close(p2[1], torch.tensor([50.0, 0.27]))
+    torch.testing.assert_close(v2[1], torch.tensor([0.0, 2.7]))
+    torch.testing.assert_close(p2[2], torch.tensor([0.18, -50.0]))
+    torch.testing.assert_close(v2[2], torch.tensor([1.8, 0.0]))
+    # Speed clipped to v_max: 0.9 * 9 + 1 = 9.1 on both axes, |v| = 12.87 -> 10.
+    torch.testing.assert_close(v2[3], torch.tensor([10.0, 10.0]) / math.sqrt(2))
+
+
+def test_rendezvous_reward_by_hand():
+    task = get_task("rendezvous", n_agents=3)
+    pos = torch.tensor([[[0.0, 0.0], [30.0, 0.0], [0.0, 80.0]]])
+    s = RendezvousState(pos, torch.zeros_like(pos), torch.zeros(1, dtype=torch.long))
+    a = torch.tensor([[[1.0, 0.0], [0.0, 0.0], [3.0, 0.0]]])  # clipped to 1 for the cost too
+    s2, r, te, tr = task.step(s, a)
+    p = s2.pos[0]
+    d = [min(float((p[i] - p[j]).norm()), 40.0) / 40.0 for i, j in [(0, 1), (0, 2), (1, 2)]]
+    expected = -sum(d) / 3 - 0.001 * (1 + 0 + 1) / 3
+    torch.testing.assert_close(r, torch.full((1, 3), expected))
+    assert not te.any() and not tr.any()
+
+
+def test_pursuit_capture_reward_and_evader_move():
+    task = get_task("pursuit", n_agents=2)
+    pos = torch.tensor([[[10.0, 0.0], [-30.0, 0.0]], [[40.0, 0.0], [-40.0, 0.0]]])
+    ev = torch.tensor([[10.5, 0.0], [0.0, 0.0]])
+    s = PursuitState(pos, torch.zeros_like(pos), ev, torch.zeros_like(ev), torch.tensor([3, 499]))
+    s2, r, te, tr = task.step(s, torch.zeros(2, 2, 2))
+    # The evader moved first, at full speed (1.5 per step), away from its nearest pursuer.
+    torch.testing.assert_close((s2.evader_pos - ev).norm(dim=-1), torch.full((2,), 1.5))
+    torch.testing.assert_close(s2.evader_vel.norm(dim=-1), torch.full((2,), 15.0))
+    assert s2.evader_pos[0, 0] > 10.5
+    # World 0: 2 away from the pursuer after the move: no capture yet, reward -2/20.
+    d0 = (s2.pos[0] - s2.evader_pos[0]).norm(dim=-1).min()
+    torch.testing.assert_close(r[0], torch.full((2,), -float(d0) / 20.0))
+    assert not te[0] and not tr[0]
+    # World 1: the time limit, and the reward saturates at -1 beyond r_o.
+    assert tr[1] and not te[1]
+    torch.testing.assert_close(r[1], torch.full((2,), -1.0))
+    # A pursuer reaching within 1 of the evader captures it: terminated, not truncated, even at T.
+    pos = torch.tensor([[[49.5, 49.5], [0.0, 0.0]]])
+    ev = torch.tensor([[50.0, 50.0]])  # cornered: the evader cannot get away
+    s = PursuitState(pos, torch.zeros_like(pos), ev, torch.zeros_like(ev), torch.tensor([499]))
+    _, r, te, tr = task.step(s, torch.zeros(1, 2, 2))
+    assert te[0] and not tr[0] and r[0, 0] > -0.05
+
+
+def test_vicsek_turn_wrap_and_order():
+    task = get_task("vicsek", n_agents=2)
+    h = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]])
+    s = VicsekState(torch.tensor([[[49.8, 0.0], [0.0, -49.9]]]), h, torch.zeros(1, dtype=torch.long))
+    s2, r, te, tr = task.step(s, torch.tensor([[[1.0], [-3.0]]]))  # turn by +0.1 pi and (clipped) -0.1 pi
+    a0, a1 = 0.1 * math.pi, math.pi / 2 - 0.1 * math.pi
+    expected = torch.tensor([[math.cos(a0), math.sin(a0)], [math.cos(a1), math.sin(a1)]])
+    torch.testing.assert_close(s2.heading[0], expected)
+    # Constant speed 0.5 per step; agent 0 crosses the seam at x = 50 and reappears near -50.
+    x0 = 49.8 + 0.5 * math.cos(a0) - 100.0
+    torch.testing.assert_close(s2.pos[0, 0], torch.tensor([x0, 0.5 * math.sin(a0)]), atol=1e-5, rtol=0)
+    phi = float(s2.heading[0].mean(0).norm())
+    torch.testing.assert_close(r, torch.full((1, 2), phi))
+    assert not te.any() and not tr.any()
+
+
+def test_observations_by_hand():
+    task = get_task("rendezvous", n_agents=3)
+    pos = torch.tensor([[[0.0, 0.0], [10.0, 0.0], [0.0, -4.0]]])
+    vel = torch.tensor([[[1.0, 0.0], [0.0, 2.0], [0.0, 0.0]]])
+    o = task.observe(RendezvousState(pos, vel, torch.zeros(1, dtype=torch.long)))[0, 0]
+    expected = [0, 0, 0.1, 0] + [0, -4 / 40, -0.1, 0, 4 / 40] + [10 / 40, 0, -0.1, 0.2, 10 / 40]  # nearest first
+    torch.testing.assert_close(o, torch.tensor(expected))
+    task = get_task("pursuit", n_agents=2)
+    s = PursuitState(pos[:, :2], vel[:, :2], torch.tensor([[0.0, 20.0]]), torch.tensor([[3.0, 0.0]]),
+                     torch.zeros(1, dtype=torch.long))
+    o = task.observe(s)[0, 1]
+    expected = [0.2, 0, 0, 0.2, -0.5, 1.0, 0.3, -0.2, math.hypot(10, 20) / 20, -10 / 40, 0, 0.1, -0.2, 10 / 40]
+    torch.testing.assert_close(o, torch.tensor(expected))
+    task = get_task("vicsek", n_agents=2)
+    h = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]])
+    o = task.observe(VicsekState(torch.tensor([[[48.0, 0.0], [-48.0, 0.0]]]), h, torch.zeros(1, dtype=torch.long)))
+    # The other agent is 4 away through the seam (minimum image), not 96.
+    torch.testing.assert_close(o[0, 0], torch.tensor([1.0, 0.0, 4 / 100, 0.0, 0.0, 1.0, 4 / 100]))
+
+
+def test_observation_order_is_nearest_first(task_name):
+    task = get_task(task_name, n_agents=8)
+    s = random_state(task, torch.Generator().manual_seed(1), 32)
+    o = task.observe(s)
+    start = {"rendezvous": 4, "pursuit": 9, "vicsek": 2}[task_name]
+    d = o[..., start:].reshape(32, 8, 7, 5)[..., 4]
+    assert (d[..., 1:] >= d[..., :-1]).all()
+
+
+# -- scripted policies ------------------------------------------------------------------------
+
+
+def test_scripted_laws_by_hand():
+    task = get_task("rendezvous", n_agents=2)
+    pos = torch.tensor([[[0.0, 0.0], [2.0, 0.0]]])
+    vel = torch.tensor([[[1.0, 0.0], [0.0, 0.0]]])
+    a = task.scripted_action(RendezvousState(pos, vel, torch.zeros(1, dtype=torch.long)))
+    torch.testing.assert_close(a[0], torch.tensor([[0.5 - 0.2, 0.0], [-0.5, 0.0]]))
+    task = get_task("pursuit", n_agents=2)
+    s = PursuitState(torch.tensor([[[0.0, 0.0], [0.0, 0.0]]]), torch.tensor([[[0.0, 0.0], [0.0, 5.0]]]),
+                     torch.tensor([[3.0, 4.0]]), torch.zeros(1, 2), torch.zeros(1, dtype=torch.long))
+    a = task.scripted_action(s)
+    # (v_max u - 0.9 v) / (a_max dt) = (6, 8) -> clipped; and (6, 8 - 4.5) -> clipped.
+    torch.testing.assert_close(a[0], torch.tensor([[1.0, 1.0], [1.0, 1.0]]))
+    task = get_task("vicsek", n_agents=2)
+    h = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]])
+    s = VicsekState(torch.zeros(1, 2, 2), h, torch.zeros(1, dtype=torch.long))
+    a = task.expert_action(s, torch.tensor([[0.1, 0.0]]))
+    # Summed heading (1, 1): agent 0 turns +pi/4 (+ noise 0.1), agent 1 turns -pi/4.
+    torch.testing.assert_close(a[0, :, 0], torch.tensor([math.pi / 4 + 0.1, -math.pi / 4]))
+
+
+def test_vicsek_expert_sees_only_within_r_v():
+    task = get_task("vicsek", n_agents=3, r_v=10.0)
+    h = torch.tensor([[[1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]])
+    pos = torch.tensor([[[0.0, 0.0], [5.0, 0.0], [30.0, 0.0]]])
+    a = task.expert_action(VicsekState(pos, h, torch.zeros(1, dtype=torch.long)), torch.zeros(1, 3))
+    # Agent 0 sees agent 1 only: summed heading (1, 1) -> +pi/4 > 0.7. Agent 2 sees itself: no turn.
+    torch.testing.assert_close(a[0, :, 0], torch.tensor([math.pi / 4, -math.pi / 4, 0.0]))
+
+
+@pytest.mark.parametrize("policy", ["scripted", "random"])
+def test_policies_are_batched_and_bounded(task_name, policy):
+    task = get_task(task_name, n_agents=6)
+    gen = torch.Generator().manual_seed(5)
+    s = random_state(task, gen, 40)
+    act = task.scripted_action(s, gen) if policy == "scripted" else task.random_action(s, gen)
+    assert act.shape == (40, 6, task.act_dim) and act.abs().max() <= 1.0
+    assert act.abs().max() > 0.5
+    # Batched means world-by-world identical (for the deterministic laws).
+    if policy == "scripted" and task_name != "vicsek":
+        for i in (0, 17, 39):
+            torch.testing.assert_close(task.scripted_action(select(s, slice(i, i + 1)))[0], act[i])
+
+
+# Scripted vs random on the true return, a few episodes with fixed seeds (DESIGN §3.5 numbers in
+# brackets): rendezvous -26 vs -170 (-23 vs -176), pursuit N=10 -157 vs -497 (-86 vs -494),
+# vicsek 297 vs 119 (297 vs 102). The margins below hold with plenty of room.
+BEATS = {"rendezvous": (5, 100.0), "pursuit": (10, 150.0), "vicsek": (5, 100.0)}
+
+
+@pytest.mark.parametrize("name", TASK_NAMES)
+def test_scripted_beats_random(name):
+    n, margin = BEATS[name]
+    task = get_task(name, n_agents=n)
+    eps = 16
+    scripted = rollout(task, scripted_policy(task, torch.Generator().manual_seed(1)), eps, seed=11)
+    rand = rollout(task, random_policy(task, torch.Generator().manual_seed(1)), eps, seed=11)
+    assert scripted.returns.shape == (eps,) and (scripted.lengths <= task.horizon).all()
+    s, r = scripted.returns.mean(), rand.returns.mean()
+    assert s > r + margin, (float(s), float(r))
+    if name == "pursuit":
+        assert scripted.terminated.float().mean() >= 0.5 and not rand.terminated.any()
+        assert (scripted.lengths[~scripted.terminated] == task.horizon).all()
+    else:
+        assert (scripted.lengths == task.horizon).all() and not scripted.terminated.any()
+
+
+# -- the auto-resetting vector env ------------------------------------------------------------
+
+
+def test_vecenv_resets_exactly_the_finished_worlds():
+    task = get_task("pursuit", n_agents=4)
+    env = make("pursuit", num_envs=12, seed=0, n_agents=4)
+    env.reset()
+    gen = torch.Generator().manual_seed(2)
+    # Worlds 1, 5, 9: captured this step; 0, 4, 8: time limit; the rest go on (see random_state).
+    state = random_state(task, gen, 12)
+    state = type(state)(**{**vars(state), "t": torch.where(torch.arange(12) % 4 == 0, task.horizon - 1,
+                                                           torch.where(torch.arange(12) % 4 == 1, 7, 9))})
+    env.state = state
+    env._ret = torch.arange(12, dtype=torch.float32)  # returns accumulated so far
+    action = random_actions(task, gen, 12)
+    nxt, reward, term, trunc = task.step(state, action)
+    out = env.step(action)
+    done = term | trunc
+    assert torch.equal(out.terminated, term) and torch.equal(out.truncated, trunc)
+    assert torch.equal(torch.arange(12)[done] % 4 <= 1, torch.ones(int(done.sum()), dtype=torch.bool))
+    assert done.sum() == 6 and term.sum() == 3
+    torch.testing.assert_close(out.reward, reward)
+    # The ended episodes' last observation and state, and their returns and lengths.
+    torch.testing.assert_close(out.final_obs, task.observe(nxt))
+    torch.testing.assert_close(out.final_global, task.global_state(nxt))
+    torch.testing.assert_close(out.episode_return, torch.where(done, torch.arange(12.0) + reward[:, 0], 0.0))
+    assert torch.equal(out.episode_length, torch.where(done, nxt.t, 0))
+    # Finished worlds start afresh (t = 0, pursuers at rest inside [-45, 45]); the others carry on.
+    assert (env.state.t[done] == 0).all() and torch.equal(env.state.t[~done], nxt.t[~done])
+    assert (env.state.vel[done] == 0).all() and env.state.pos[done].abs().max() <= 45
+    torch.testing.assert_close(env.global_state()[~done], task.global_state(nxt)[~done])
+    assert not torch.allclose(env.global_state()[done], task.global_state(nxt)[done])
+    torch.testing.assert_close(out.obs, task.observe(env.state))
+    torch.testing.assert_close(out.obs[~done], out.final_obs[~done])
+    # The running return restarts in the new episodes and goes on in the others.
+    out2 = env.step(torch.zeros(12, 4, 2))
+    ret2 = torch.where(done, 0.0, torch.arange(12.0) + reward[:, 0]) + out2.reward[:, 0]
+    live2 = ~(out2.terminated | out2.truncated)
+    torch.testing.assert_close(env._ret[live2], ret2[live2])
+
+
+def test_vecenv_episode_accounting_over_a_horizon():
+    env = make("rendezvous", num_envs=3, seed=1, n_agents=3, max_steps=5)
+    env.reset()
+    total = torch.zeros(3)
+    for k in range(1, 11):
+        out = env.step(torch.zeros(3, 3, 2))
+        total += out.reward[:, 0]
+        if k % 5 == 0:
+            assert out.truncated.all() and torch.equal(out.episode_length, torch.full((3,), 5))
+            torch.testing.assert_close(out.episode_return, total)
+            total = torch.zeros(3)
+            assert (env.state.t == 0).all()
+        else:
+            assert not out.truncated.any() and (out.episode_return == 0).all() and (out.episode_length == 0).all()
+
+
+def test_vecenv_rejects_no_worlds():
+    with pytest.raises(ValueError, match="num_envs"):
+        make("vicsek", num_envs=0)

@@ -81,6 +81,65 @@ def bench_envs(
 # --- later stages register below (one command each) --------------------------------------------
 
 
+@app.command()
+def collect(
+    out: Annotated[Path, typer.Option("--out", help="Demo file to write (Parquet, DESIGN §5).")] = Path(
+        "data/demos.parquet"),
+    task: TaskOpt = None,
+    n_agents: AgentsOpt = None,
+    expert: Annotated[str | None, typer.Option(
+        help="'scripted' (the task's law or rule, the Vicsek rule with its noise), 'random', or a trained "
+        "checkpoint (a folder with policy.pt or expert.json, or a policy.pt file; deterministic actions) "
+        "(collect.expert).")] = None,
+    episodes: Annotated[int | None, typer.Option(help="Whole episodes to record (collect.episodes).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed; the same as `sgf rollout --seed` gives the "
+                                             "same episodes (collect.seed).")] = None,
+    with_obs: Annotated[bool | None, typer.Option(
+        "--with-obs/--no-obs", help="Also store obs/next_obs (derivable from the states) (collect.with_obs).")] = None,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Roll out an expert for whole episodes and write its joint transitions, with the task, N, layouts,
+    group and producer in the file's metadata."""
+    from sgf_cli.config import CollectConfig, load
+    from stages import collect as stage
+
+    cfg = load(CollectConfig, "collect", _params(params), set_, expert=expert, episodes=episodes, seed=seed,
+               with_obs=with_obs)
+    stage.run(_task_cfg(params, set_, task, n_agents), cfg, out)
+
+
+@app.command()
+def augment(
+    in_: Annotated[Path, typer.Option("--in", help="Demo file to augment (from sgf collect or sgf record).")] = Path(
+        "data/demos.parquet"),
+    out: Annotated[Path, typer.Option("--out", help="Augmented demo file to write.")] = Path(
+        "data/demos_aug.parquet"),
+    group: Annotated[str | None, typer.Option(help="Group whose images to add, e.g. D4 (augment.group).")] = None,
+    approximate: Annotated[bool | None, typer.Option(
+        "--approximate/--exact", help="Accept a group that is not an exact symmetry of the task "
+        "(augment.approximate).")] = None,
+    check: Annotated[int | None, typer.Option(
+        help="Replay this many random augmented transitions through the simulator and print the largest "
+        "deviation from their stored next states (augment.check).")] = None,
+    task: Annotated[str | None, typer.Option(
+        "--task", help="Refuse a file that is not of this task (with the task section of params.yaml and "
+        "--n-agents); default: take the task from the file.")] = None,
+    n_agents: Annotated[int | None, typer.Option(
+        "--n-agents", help="Refuse a file with another number of agents (implies the task check).")] = None,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """SGDA: write every row under every element of the group (|G| x the rows; the g column says which,
+    the source column links each image to its source row) with the provenance in the metadata."""
+    from sgf_cli.config import AugmentConfig, load
+    from stages import augment as stage
+
+    cfg = load(AugmentConfig, "augment", _params(params), set_, group=group, approximate=approximate, check=check)
+    expect = _task_cfg(params, set_, task, n_agents) if task is not None or n_agents is not None else None
+    stage.run(cfg, in_, out, expect)
+
+
 def main() -> None:
     try:
         app()

@@ -45,18 +45,20 @@ class TrainExpertConfig:
 
 @dataclass(frozen=True)
 class CollectConfig:
-    expert: str = "data/expert"  # a checkpoint folder or file, or 'scripted'
+    expert: str = "data/expert"  # a checkpoint folder or file, or 'scripted' | 'random'
     episodes: int = 100
     seed: int = 1
     deterministic: bool = True
-    with_obs: bool = False
+    with_obs: bool = False  # also store obs/next_obs (derivable from the states by observe)
+    num_envs: int = 256  # worlds stepped together (as sgf rollout batches them, so seeds agree)
 
 
 @dataclass(frozen=True)
 class AugmentConfig:
     group: str = "D4"
-    approximate: bool = False
-    check: int = 0
+    approximate: bool = False  # accept a group that is not an exact symmetry of the task
+    check: int = 0  # replay this many random augmented rows through the simulator
+    seed: int = 0  # which rows --check replays
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,88 @@
+"""`sgf augment`: SGDA, a demo file under every element of a group, with its provenance."""
+
+from __future__ import annotations
+
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+
+import torch
+import typer
+from tqdm import tqdm
+
+from sgf_cli.config import AugmentConfig, TaskConfig, make_task
+from sgf_cli.data import DemoWriter, augment, augmented_meta, concat, file_sha256, read_demos, read_meta, replay
+from sgf_cli.envs import TaskParamError
+from sgf_cli.errors import SgfError
+from sgf_cli.symmetry import parse_group
+from stages.io import atomic_file
+
+CHUNK = 16384  # source rows per written batch (x |G| rows: one row group)
+EXACT_TOLERANCE = 1e-3  # an exact symmetry's images replay to rounding (~1e-5 at most); more is a bug
+
+
+def run(cfg: AugmentConfig, src: str | Path, out: str | Path, expect: TaskConfig | None = None) -> dict:
+    src, out = Path(src), Path(out)
+    if out.resolve() == src.resolve():
+        raise SgfError("augment: --out must differ from --in")
+    if cfg.check < 0:
+        raise SgfError(f"augment.check: must not be negative, got {cfg.check}")
+    try:
+        group = parse_group(cfg.group)
+    except ValueError as e:
+        raise SgfError(f"augment.{e}") from None
+    meta = read_meta(src)
+    task = make_task(expect) if expect is not None else meta.make_task()
+    if meta.augmented:
+        raise SgfError(f"demos: {src} is already augmented ({meta.augmented.get('group')})")
+    try:
+        task.require_symmetry(group, cfg.approximate)
+    except TaskParamError as e:
+        raise SgfError(f"augment.{e}") from None
+    _one_thread()
+    t0 = time.perf_counter()
+    demos = read_demos(src, task, augmented=False)
+    dropped = sorted(demos.extra)
+    exact = task.is_exact_symmetry(group)
+    out_meta = augmented_meta(meta, group, exact, file_sha256(src), src.name)
+    # The rows --check replays, drawn up front and picked from each batch as it is written.
+    gen = torch.Generator().manual_seed(cfg.seed)
+    picks = torch.randperm(out_meta.rows, generator=gen)[: cfg.check].sort().values
+    checked = []
+    with atomic_file(out) as tmp, DemoWriter(tmp, out_meta) as writer:
+        for start in tqdm(range(0, len(demos), CHUNK), desc=f"augment {group.name}", unit="batch", leave=False):
+            part = augment(demos.rows(slice(start, start + CHUNK)), task, group, out_meta)
+            writer.write(part)
+            lo = start * group.order
+            mine = picks[(picks >= lo) & (picks < lo + len(part))] - lo
+            if mine.numel():
+                checked.append(part.rows(mine))
+        check = replay(task, concat(checked)) if checked else None
+        if check is not None and exact and check.state > EXACT_TOLERANCE:
+            raise SgfError(f"augment: replayed images deviate by {check.state:.3g} from their next states "
+                           f"(exact {group.name} should give ~1e-6); no file written")
+    seconds = time.perf_counter() - t0
+    peak = _peak_rss_mib()
+    typer.echo(f"wrote {out}: {out_meta.rows} transitions ({len(demos)} x {group.order}, {group.name} "
+               f"{'exact' if exact else 'approximate'}) in {seconds:.1f} s, peak memory {peak:.0f} MiB")
+    if dropped:
+        typer.echo(f"note: extra columns {', '.join(dropped)} are not transformable and were left out", err=True)
+    if check is not None:
+        typer.echo(f"check: {check.rows} random augmented transitions replayed: max |step(s,a) - s'| "
+                   f"{check.state:.3g}, max |reward diff| {check.reward:.3g}, {check.flags} flag mismatches")
+    return {"rows": out_meta.rows, "seconds": seconds, "peak_rss_mib": peak,
+            "check": check.summary() if check else None}
+
+
+def _peak_rss_mib() -> float:
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return kb / (1024 * 1024) if sys.platform == "darwin" else kb / 1024
+
+
+def _one_thread() -> None:
+    """Small batched tensors: one intra-op thread is as fast alone, and on a shared 2-core machine a
+    second one that waits for a busy core made the simulator ~25x slower. OMP_NUM_THREADS overrides."""
+    if "OMP_NUM_THREADS" not in os.environ:
+        torch.set_num_threads(1)

@@ -1,0 +1,58 @@
+"""`sgf collect`: an expert's demonstrations to a Parquet demo file (DESIGN §5)."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import torch
+import typer
+from tqdm import tqdm
+
+from sgf_cli import __version__
+from sgf_cli.config import CollectConfig, TaskConfig, make_task
+from sgf_cli.data import collect, file_sha256, write_demos
+from sgf_cli.errors import SgfError
+from stages.io import atomic_file
+from stages.policies import load_policy, resolve
+
+
+def expert_hash(spec: str) -> str:
+    """sha256 of the file the policy comes from (policy.pt or expert.json), or the built-in's name."""
+    return spec if spec in ("scripted", "random") else file_sha256(resolve(spec))
+
+
+def run(task_cfg: TaskConfig, cfg: CollectConfig, out: str | Path) -> dict:
+    if cfg.episodes < 1:
+        raise SgfError(f"collect.episodes: must be at least 1, got {cfg.episodes}")
+    if cfg.num_envs < 1:
+        raise SgfError(f"collect.num_envs: must be at least 1, got {cfg.num_envs}")
+    _one_thread()
+    task = make_task(task_cfg)
+    # seed + 1 seeds the rule's noise (or sampling) as `sgf rollout` does, so the episodes are the ones it scores.
+    policy = load_policy(cfg.expert, task, deterministic=cfg.deterministic, seed=cfg.seed + 1)
+    producer = {"sgf_version": __version__, "stage": "collect", "expert": cfg.expert,
+                "expert_sha256": expert_hash(cfg.expert), "deterministic": cfg.deterministic, "seed": cfg.seed}
+    if cfg.expert not in ("scripted", "random"):
+        producer["expert_file"] = resolve(cfg.expert).name  # policy.pt, or expert.json (a scripted rule)
+    t0 = time.perf_counter()
+    with tqdm(total=cfg.episodes, desc=f"collect {task.name} N={task.n_agents}", unit="ep", leave=False) as bar:
+        demos, result = collect(task, policy, cfg.episodes, cfg.seed, producer, with_obs=cfg.with_obs,
+                                num_envs=cfg.num_envs, progress=bar.update)
+    with atomic_file(out) as tmp:
+        write_demos(tmp, demos)
+    res = result.summary()
+    line = (f"wrote {out}: {cfg.episodes} episodes, {len(demos)} transitions of {task.name} N={task.n_agents} "
+            f"by {cfg.expert}; return {res['return_mean']:.2f} ± {res['return_std']:.2f}")
+    if task.name == "pursuit":
+        line += f", captured {100 * res['terminated_rate']:.0f}%"
+    typer.echo(f"{line}; {time.perf_counter() - t0:.1f} s")
+    return {**res, "rows": len(demos), "path": str(out)}
+
+
+def _one_thread() -> None:
+    """Small batched tensors: one intra-op thread is as fast alone, and on a shared 2-core machine a
+    second one that waits for a busy core made the simulator ~25x slower. OMP_NUM_THREADS overrides."""
+    if "OMP_NUM_THREADS" not in os.environ:
+        torch.set_num_threads(1)

@@ -1,0 +1,188 @@
+"""SGDA: augmented rows are exactly rho(g) of their source rows and replay through the simulator;
+`sgf augment` refuses bad input with one line and leaves outputs alone."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from sgf_cli.cli import main
+from sgf_cli.data import augment, augmented_meta, collect, read_demos, read_meta, replay, write_demos
+from sgf_cli.envs import get_task
+from sgf_cli.evaluation.rollout import scripted_policy
+from sgf_cli.symmetry import dihedral
+
+
+def small(name: str, n: int = 4):
+    return get_task(name, n_agents=n, max_steps={"pursuit": 80}.get(name, 30))
+
+
+def demos_of(task, episodes: int = 8, with_obs: bool = True):
+    pol = scripted_policy(task, torch.Generator().manual_seed(5))
+    return collect(task, pol, episodes, 5, {"expert": "scripted"}, with_obs=with_obs, num_envs=8)[0]
+
+
+def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
+    monkeypatch.setattr(sys, "argv", ["sgf", *args])
+    with pytest.raises(SystemExit) as e:
+        main()
+    out, err = capsys.readouterr()
+    return int(e.value.code or 0), out, err
+
+
+@pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])
+def test_augmented_rows_are_exactly_rho_g_of_their_source_rows(name):
+    task = small(name)
+    d = demos_of(task)
+    group = dihedral(4)
+    aug = augment(d, task, group, augmented_meta(d.meta, group, True, "0" * 64))
+    assert len(aug) == 8 * len(d)
+    lay = task.layouts
+    for g in range(8):
+        rows = aug.g == g
+        src = aug.source[rows]
+        assert torch.equal(src, torch.arange(len(d)))
+        assert torch.equal(aug.state[rows], lay.state.transform(d.state, group, g))
+        assert torch.equal(aug.next_state[rows], lay.state.transform(d.next_state, group, g))
+        assert torch.equal(aug.action[rows], task.transform_action(d.action, g))
+        assert torch.equal(aug.obs[rows], lay.obs.transform(d.obs, group, g))
+        assert torch.equal(aug.next_obs[rows], lay.obs.transform(d.next_obs, group, g))
+        for col in ("episode", "step", "reward", "terminated", "truncated"):
+            assert torch.equal(getattr(aug, col)[rows], getattr(d, col)), col
+    # A reflection really moves things: the images are not copies.
+    assert not torch.equal(aug.state[aug.g == 4], d.state)
+
+
+@pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])
+def test_replaying_augmented_rows_reproduces_their_next_states(name):
+    task = small(name)
+    d = demos_of(task, with_obs=False)
+    if name == "pursuit":
+        assert bool(d.terminated.any())  # captures, whose next state is the final one
+    group = dihedral(4)
+    aug = augment(d, task, group, augmented_meta(d.meta, group, True, "0" * 64))
+    res = replay(task, aug)
+    assert res.rows == len(aug)
+    assert res.state < 1e-4 and res.reward < 1e-5 and res.flags == 0
+    # Observations of the transformed states are the transformed observations (the equivariance SGDA relies on).
+    obs, next_obs = aug.observations(task)
+    ref_obs, ref_next = demos_of(task).observations(task)
+    for g in range(8):
+        assert torch.allclose(obs[aug.g == g], task.layouts.obs.transform(ref_obs, group, g), atol=1e-4)
+        assert torch.allclose(next_obs[aug.g == g], task.layouts.obs.transform(ref_next, group, g), atol=1e-4)
+    # And the check does detect a wrong transition: pair each state with another row's action.
+    wrong = dataclasses.replace(aug, action=aug.action.roll(8, 0))
+    assert replay(task, wrong).state > 1e-2
+
+
+def test_an_approximate_group_is_marked_and_replays_inexactly():
+    task = small("rendezvous")
+    d = demos_of(task, with_obs=False)
+    group = dihedral(8)
+    with pytest.raises(ValueError, match="D8 is not an exact symmetry"):
+        task.require_symmetry(group)
+    aug = augment(d, task, group, augmented_meta(d.meta, group, False, "0" * 64))
+    assert len(aug) == 16 * len(d) and aug.meta.augmented["exact"] is False
+    assert torch.equal(aug.state[aug.g == 0], d.state)
+    assert replay(task, aug).state > 1e-3  # the 45-degree images leave the square arena's dynamics
+
+
+# -- the command -----------------------------------------------------------------------------
+
+
+@pytest.fixture
+def demo_file(tmp_path):
+    task = small("pursuit")
+    path = tmp_path / "demos.parquet"
+    write_demos(path, demos_of(task, with_obs=False))
+    return task, path
+
+
+def test_sgf_augment_writes_provenance_and_checks(monkeypatch, capsys, demo_file, tmp_path):
+    task, src = demo_file
+    out = tmp_path / "aug.parquet"
+    code, stdout, err = run_cli(monkeypatch, capsys, "augment", "--in", str(src), "--out", str(out), "--check", "300")
+    assert code == 0, err
+    meta = read_meta(out, task, augmented=True)
+    src_meta = read_meta(src)
+    assert meta.rows == 8 * src_meta.rows and meta.episodes == src_meta.episodes
+    prov = meta.augmented
+    from sgf_cli.data import file_sha256
+
+    assert prov["source_sha256"] == file_sha256(src) and prov["group"] == "D4" and prov["exact"] is True
+    assert prov["images"] == 8 and prov["source_rows"] == src_meta.rows
+    assert meta.group["name"] == "D4" and meta.producer == src_meta.producer
+    line = [x for x in stdout.splitlines() if x.startswith("check:")][0]
+    assert "300 random augmented transitions" in line and "0 flag mismatches" in line
+    dev = float(line.split("max |step(s,a) - s'| ")[1].split(",")[0])
+    assert dev < 1e-4
+    aug = read_demos(out, task, augmented=True, transitions=10)
+    assert len(aug) == 80
+    # D2 is a subgroup of D4 (exact); D8 needs --approximate.
+    code, _, err = run_cli(monkeypatch, capsys, "augment", "--in", str(src), "--out", str(tmp_path / "d2.parquet"),
+                           "--group", "D2")
+    assert code == 0, err
+    assert read_meta(tmp_path / "d2.parquet").augmented["images"] == 4
+    code, _, err = run_cli(monkeypatch, capsys, "augment", "--in", str(src), "--out", str(tmp_path / "d8.parquet"),
+                           "--group", "D8", "--approximate", "--check", "50")
+    assert code == 0, err
+    assert read_meta(tmp_path / "d8.parquet").augmented["exact"] is False
+
+
+def _bad_inputs(tmp_path: Path, src: Path, aug: Path) -> dict[str, tuple[list[str], str]]:
+    text = tmp_path / "notes.parquet"
+    text.write_text("not parquet\n")
+    cut = tmp_path / "cut.parquet"
+    raw = src.read_bytes()
+    cut.write_bytes(raw[: len(raw) - 100])
+    return {
+        "missing": (["--in", str(tmp_path / "none.parquet")], "error: demos: no such file"),
+        "not parquet": (["--in", str(text)], "is not a Parquet file"),
+        "truncated": (["--in", str(cut)], "is truncated"),
+        "inexact group": (["--in", str(src), "--group", "D8"], "error: augment.group: D8 is not an exact symmetry"),
+        "bad group": (["--in", str(src), "--group", "Z3"], "error: augment.group: expected a dihedral group"),
+        "already augmented": (["--in", str(aug)], "is already augmented (D4)"),
+        "another task": (["--in", str(src), "--task", "rendezvous", "--n-agents", "4"],
+                         "error: demos: task is pursuit, expected rendezvous"),
+        "another n": (["--in", str(src), "--task", "pursuit", "--n-agents", "6",
+                       "--set", "task.params={max_steps: 80}"],
+                      "error: demos: n_agents is 4, expected 6"),
+        "same file": (["--in", str(src), "--out", str(src)], "--out must differ from --in"),
+    }
+
+
+def test_bad_input_gets_one_line_and_leaves_outputs_alone(monkeypatch, capsys, demo_file, tmp_path):
+    _, src = demo_file
+    aug = tmp_path / "aug.parquet"
+    assert run_cli(monkeypatch, capsys, "augment", "--in", str(src), "--out", str(aug))[0] == 0
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    earlier = tmp_path / "earlier.parquet"
+    earlier.write_bytes(b"an earlier output")
+    for what, (args, message) in _bad_inputs(tmp_path, src, aug).items():
+        fresh = tmp_path / f"out_{what.replace(' ', '_')}.parquet"
+        for out in (fresh, earlier):
+            argv = ["augment", "--out", str(out), *args] if "--out" not in args else ["augment", *args]
+            code, _, err = run_cli(monkeypatch, capsys, *argv)
+            lines = err.strip().splitlines()
+            assert code == 2 and len(lines) == 1 and message in lines[0], (what, err)
+            assert not fresh.exists(), what
+            assert earlier.read_bytes() == b"an earlier output", what
+    for name, data in before.items():
+        assert (tmp_path / name).read_bytes() == data
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_installed_command_exits_non_zero_with_one_line(tmp_path):
+    bad = tmp_path / "x.parquet"
+    bad.write_text("hello")
+    sgf = Path(sys.executable).parent / "sgf"
+    proc = subprocess.run([str(sgf), "augment", "--in", str(bad), "--out", str(tmp_path / "o.parquet")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == f"error: demos: {bad} is not a Parquet file"
+    assert not (tmp_path / "o.parquet").exists()

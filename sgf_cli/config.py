@@ -107,6 +107,96 @@ class DeployConfig:
     seed: int = 0
 
 
+ALGOS = ("ma-gail", "ma-airl")
+VARIANTS = ("none", "normal", "sad")  # none: no symmetry; normal: SGDA only; sad: SGDA + SAD (the S- method)
+
+
+def _grid_lists(section: str, cfg: Any) -> None:
+    """Values of a grid section: known tasks, algorithms and variants; positive counts."""
+    from sgf_cli.envs import TASKS
+
+    allowed = {"tasks": tuple(TASKS), "algos": ALGOS, "variants": VARIANTS, "extent": ("full",),
+               "main_variants": VARIANTS, "count_variants": VARIANTS}
+    for f in dataclasses.fields(cfg):
+        values = getattr(cfg, f.name)
+        if f.name in allowed:
+            bad = [v for v in values if v not in allowed[f.name]]
+            if bad:
+                raise SgfError(f"{section}.{f.name}: unknown {bad[0]!r}; known: {', '.join(allowed[f.name])}")
+        elif any(v < (0 if f.name == "seeds" else 1) for v in values):
+            raise SgfError(f"{section}.{f.name}: values must be {'>= 0' if f.name == 'seeds' else '>= 1'}, "
+                           f"got {values}")
+        if len(set(values)) != len(values):
+            raise SgfError(f"{section}.{f.name}: repeated values in {values}")
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """The small default grid (dvc.yaml stage `grid`): every combination of these lists is a cell, trained
+    on the demos of the team (task, agents) under data/grid/."""
+
+    tasks: list[str] = field(default_factory=lambda: ["rendezvous"])
+    agents: list[int] = field(default_factory=lambda: [5])
+    demos: list[int] = field(default_factory=lambda: [100])  # M, joint transitions (train.demo_unit)
+    algos: list[str] = field(default_factory=lambda: list(ALGOS))
+    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+    seeds: list[int] = field(default_factory=lambda: [0, 1])
+
+    def __post_init__(self) -> None:
+        _grid_lists("grid", self)
+
+
+@dataclass(frozen=True)
+class PaperConfig:
+    """The paper's full grid under data/paper/ (main figure, SAD ablation, agent counts): off while extent
+    is [], on with extent [full] (`dvc exp run -S 'paper.extent=[full]'`)."""
+
+    extent: list[str] = field(default_factory=list)
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
+    algos: list[str] = field(default_factory=lambda: list(ALGOS))
+    agents: list[int] = field(default_factory=lambda: [5, 10, 15, 20])  # teams: every task x these N
+    main_agents: list[int] = field(default_factory=lambda: [10])  # main figure + ablation
+    main_variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+    rendezvous_demos: list[int] = field(default_factory=lambda: [100, 300, 500, 700])
+    pursuit_demos: list[int] = field(default_factory=lambda: [500, 1000, 1500, 2000])
+    vicsek_demos: list[int] = field(default_factory=lambda: [100, 300, 500, 700])
+    count_agents: list[int] = field(default_factory=lambda: [5, 15, 20])  # agent-count table (+ N = 10 above)
+    count_variants: list[str] = field(default_factory=lambda: ["none", "sad"])
+    rendezvous_count_demos: list[int] = field(default_factory=lambda: [300])
+    pursuit_count_demos: list[int] = field(default_factory=lambda: [1000])
+    vicsek_count_demos: list[int] = field(default_factory=lambda: [300])
+
+    def __post_init__(self) -> None:
+        _grid_lists("paper", self)
+        for name in ("main_agents", "count_agents"):
+            missing = [n for n in getattr(self, name) if n not in self.agents]
+            if missing:
+                raise SgfError(f"paper.{name}: N = {missing[0]} has no team; add it to paper.agents {self.agents}")
+        overlap = set(self.main_agents) & set(self.count_agents)
+        if overlap:
+            raise SgfError(f"paper.count_agents: N = {min(overlap)} is also in paper.main_agents (a cell twice)")
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    paper: str = ""  # the published numbers (CSV); empty: the copy packaged with sgf
+    digits: int = 1
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    backend: str = "local"  # local (a process pool) | ray
+    jobs: int = 0  # cells at once; 0: the machine's cores (local) or the cluster's CPUs (ray)
+    address: str = ""  # ray: an existing cluster (e.g. ray://host:10001 or host:6379); empty: a local Ray
+    threads: int = 0  # torch threads per cell; 0: cores / jobs
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("local", "ray"):
+            raise SgfError(f"sweep.backend: unknown {self.backend!r}; known: local, ray")
+        if self.jobs < 0 or self.threads < 0:
+            raise SgfError("sweep.jobs, sweep.threads: must be >= 0")
+
+
 T = TypeVar("T")
 
 SECTIONS: dict[str, type] = {
@@ -118,6 +208,10 @@ SECTIONS: dict[str, type] = {
     "evaluate": EvaluateConfig,
     "export": ExportConfig,
     "deploy": DeployConfig,
+    "grid": GridConfig,
+    "paper": PaperConfig,
+    "report": ReportConfig,
+    "sweep": SweepConfig,
 }
 
 
@@ -183,8 +277,10 @@ def validate_file(params_file: str | Path) -> None:
     data = read_params(params_file)
     for section, body in data.items():
         if section not in SECTIONS:
-            continue  # other tools' sections (e.g. grid) are checked by their owners
-        build(SECTIONS[section], section, body if isinstance(body, dict) else {})
+            raise SgfError(f"{section}: unknown section in {params_file}; known: {', '.join(SECTIONS)}")
+        if body is not None and not isinstance(body, dict):
+            raise SgfError(f"{section}: must be a mapping in the params file, got {body!r}")
+        build(SECTIONS[section], section, body)
 
 
 def _coerce(key: str, hint: Any, value: Any) -> Any:
@@ -217,7 +313,8 @@ def _coerce(key: str, hint: Any, value: Any) -> Any:
     if hint is list or origin is list:
         if not isinstance(value, list):
             raise SgfError(f"{key}: expected a list, got {value!r}")
-        return list(value)
+        args = typing.get_args(hint)
+        return [_coerce(f"{key}[{i}]", args[0], v) for i, v in enumerate(value)] if args else list(value)
     return value
 
 

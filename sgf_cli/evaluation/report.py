@@ -1,0 +1,431 @@
+"""The paper's tables and main figure from a grid's metrics, beside the published numbers.
+
+Pure functions over lists of metrics dicts (one per grid cell or deploy run): grouping, mean ± std over
+seeds, Welch's t-test of the paper's claimed direction, Markdown tables and a matplotlib figure. A cell
+that has no runs is shown as missing, never as a zero.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+ALGOS = ("ma-gail", "ma-airl")
+TASKS = ("rendezvous", "pursuit", "vicsek")  # the paper's order
+VARIANTS = ("none", "normal", "sad")
+MISSING = "missing"
+NO_PAPER = "n/a"
+
+# Identity of one grid run; runs that agree on all but `seed` are the seeds of one cell.
+RUN_KEY = ("task", "n_agents", "demos", "algo", "variant", "seed")
+CELL_KEY = RUN_KEY[:-1]
+
+
+def method_label(algo: str, variant: str) -> str:
+    """The paper's names: 'MA-AIRL' (none), 'S-MA-AIRL' (SGDA + SAD), 'MA-AIRL + SGDA' (normal)."""
+    base = algo.upper()
+    if variant == "sad":
+        return f"S-{base}"
+    if variant == "normal":
+        return f"{base} + SGDA"
+    return base if variant == "none" else f"{base} ({variant})"
+
+
+# --- statistics ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Stat:
+    """Mean and sample standard deviation (ddof = 1) of one cell's values over seeds."""
+
+    n: int
+    mean: float
+    std: float  # NaN with fewer than two values
+
+    @staticmethod
+    def of(values: Sequence[float]) -> Stat:
+        x = np.asarray([v for v in values if v is not None and not math.isnan(v)], dtype=float)
+        if x.size == 0:
+            return Stat(0, math.nan, math.nan)
+        return Stat(int(x.size), float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else math.nan)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Does `method` beat `baseline` in the paper's direction in our runs, and how sure are we?"""
+
+    method: Stat
+    baseline: Stat
+    holds: bool | None  # None: one side has no runs
+    p_value: float  # Welch's two-sided t-test; NaN when a side has fewer than two runs or no variance
+
+
+def compare(method: Sequence[float], baseline: Sequence[float], higher_is_better: bool = True) -> Comparison:
+    a, b = Stat.of(method), Stat.of(baseline)
+    if a.n == 0 or b.n == 0:
+        return Comparison(a, b, None, math.nan)
+    holds = a.mean > b.mean if higher_is_better else a.mean < b.mean
+    p = math.nan
+    if a.n > 1 and b.n > 1 and (a.std > 0 or b.std > 0):
+        p = float(stats.ttest_ind(_clean(method), _clean(baseline), equal_var=False).pvalue)
+    return Comparison(a, b, bool(holds), p)
+
+
+def _clean(values: Sequence[float]) -> np.ndarray:
+    return np.asarray([v for v in values if v is not None and not math.isnan(v)], dtype=float)
+
+
+# --- records ---------------------------------------------------------------------------------------
+
+
+def is_grid_run(m: Mapping[str, Any]) -> bool:
+    return all(k in m for k in (*RUN_KEY, "return_mean"))
+
+
+def is_deploy_run(m: Mapping[str, Any]) -> bool:
+    return "cumulative_distance" in m and "task" in m
+
+
+def dedupe(runs: Iterable[Mapping[str, Any]], key: Sequence[str] = RUN_KEY) -> list[dict[str, Any]]:
+    """One record per run identity (the last one wins), e.g. a cell's metrics.json and its evaluation's copy."""
+    out: dict[tuple, dict[str, Any]] = {}
+    for m in runs:
+        out[tuple(m.get(k) for k in key)] = dict(m)
+    return list(out.values())
+
+
+def group(runs: Iterable[Mapping[str, Any]], key: Sequence[str], value: str) -> dict[tuple, list[float]]:
+    """{key tuple: [value of each run]} over the runs that have a finite `value`."""
+    out: dict[tuple, list[float]] = {}
+    for m in runs:
+        v = m.get(value)
+        if v is None or not isinstance(v, (int, float)) or math.isnan(float(v)):
+            continue
+        out.setdefault(tuple(m.get(k) for k in key), []).append(float(v))
+    return out
+
+
+# --- the paper's numbers ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PaperValue:
+    table: str
+    task: str
+    n_agents: int
+    demos: int | None
+    algo: str
+    variant: str
+    metric: str
+    mean: float
+    std: float | None
+
+
+def read_paper(text: str) -> list[PaperValue]:
+    """Rows of reference/paper_results.csv ('#' lines are comments)."""
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    out = []
+    for row in csv.DictReader(io.StringIO("\n".join(lines))):
+        out.append(PaperValue(
+            table=row["table"], task=row["task"], n_agents=int(row["n_agents"]),
+            demos=int(row["demos"]) if row["demos"] else None, algo=row["algo"], variant=row["variant"],
+            metric=row["metric"], mean=float(row["mean"]), std=float(row["std"]) if row["std"] else None))
+    return out
+
+
+def paper_value(paper: Sequence[PaperValue], task: str, n: int, demos: int | None, algo: str, variant: str,
+                metric: str = "return") -> PaperValue | None:
+    """The paper's number for a cell from any of its tables (the tables repeat some cells; they agree)."""
+    for p in paper:
+        if (p.task, p.n_agents, p.algo, p.variant, p.metric) == (task, n, algo, variant, metric) and (
+                demos is None or p.demos is None or p.demos == demos):
+            return p
+    return None
+
+
+# --- formatting ------------------------------------------------------------------------------------
+
+
+def fmt_stat(s: Stat, digits: int = 1) -> str:
+    if s.n == 0:
+        return MISSING
+    if math.isnan(s.std):
+        return f"{s.mean:.{digits}f} (n={s.n})"
+    return f"{s.mean:.{digits}f} ± {s.std:.{digits}f} (n={s.n})"
+
+
+def fmt_paper(p: PaperValue | None, digits: int = 1) -> str:
+    if p is None:
+        return NO_PAPER
+    return f"{p.mean:.{digits}f}" + (f" ± {p.std:.{digits}f}" if p.std is not None else "")
+
+
+def fmt_holds(c: Comparison) -> str:
+    if c.holds is None:
+        return MISSING
+    return "yes" if c.holds else "no"
+
+
+def fmt_p(p: float) -> str:
+    if math.isnan(p):
+        return "—"
+    return f"{p:.2g}" if p >= 1e-3 else f"{p:.1e}"
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+# --- tables ----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Row:
+    """One line of a comparison table: its labels, the two sides and the test, as data and as text."""
+
+    labels: tuple
+    comparison: Comparison
+    paper_method: PaperValue | None
+    paper_baseline: PaperValue | None
+    extra: tuple = ()
+
+    def cells(self, digits: int = 1) -> list[str]:
+        c = self.comparison
+        return [*(str(x) for x in self.labels), *self.extra, fmt_stat(c.baseline, digits),
+                fmt_paper(self.paper_baseline, digits), fmt_stat(c.method, digits),
+                fmt_paper(self.paper_method, digits), fmt_holds(c), fmt_p(c.p_value)]
+
+
+def _sorted_keys(keys: Iterable[tuple]) -> list[tuple]:
+    task_order = {t: i for i, t in enumerate(TASKS)}
+    algo_order = {a: i for i, a in enumerate(ALGOS)}
+
+    def rank(k: tuple) -> tuple:
+        return tuple((task_order.get(x, 9), str(x)) if i == 0 else (algo_order.get(x, 9), x) if x in algo_order
+                     else (0, x) if isinstance(x, (int, float)) else (1, str(x)) for i, x in enumerate(k))
+
+    return sorted(set(keys), key=rank)
+
+
+def variant_rows(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue], method: str, baseline: str,
+                 value: str = "return_mean", metric: str = "return",
+                 where: Mapping[str, Any] | None = None) -> list[Row]:
+    """One row per (task, N, M, algo) where either variant ran: `method` against `baseline`."""
+    runs = [m for m in runs if all(m.get(k) == v for k, v in (where or {}).items())]
+    g = group(runs, CELL_KEY, value)
+    keys = _sorted_keys((t, n, d, a) for (t, n, d, a, v) in g if v in (method, baseline))
+    rows = []
+    for t, n, d, a in keys:
+        c = compare(g.get((t, n, d, a, method), []), g.get((t, n, d, a, baseline), []))
+        rows.append(Row((t, n, d, a.upper()), c, paper_value(paper, t, n, d, a, method, metric),
+                        paper_value(paper, t, n, d, a, baseline, metric)))
+    return rows
+
+
+def _varying(runs: Sequence[Mapping[str, Any]], fixed: tuple[str, str], varying: str) -> list[Mapping[str, Any]]:
+    """Per task, the runs whose `fixed` pair occurs with several `varying` values (e.g. the (task, N) run with
+    several M: the main figure's), or all of the task's runs when it has none."""
+    seen: dict[tuple, set] = {}
+    for m in runs:
+        seen.setdefault((m.get(fixed[0]), m.get(fixed[1])), set()).add(m.get(varying))
+    keep = {k for k, v in seen.items() if len(v) > 1}
+    covered = {k[0] for k in keep}
+    return [m for m in runs if m.get(fixed[0]) not in covered or (m.get(fixed[0]), m.get(fixed[1])) in keep]
+
+
+def main_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> str:
+    """The numbers behind the main figure: S- against its baseline at every (task, N, M, algo) of the
+    (task, N) run with several M."""
+    rows = variant_rows(_varying(runs, ("task", "n_agents"), "demos"), paper, "sad", "none")
+    header = ["task", "N", "M", "algo", "baseline (ours)", "baseline (paper)", "S- (ours)", "S- (paper)",
+              "S- beats baseline", "p (Welch)"]
+    return markdown_table(header, [r.cells() for r in rows]) if rows else "No grid runs with variants none/sad.\n"
+
+
+def ablation_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> str:
+    """The SAD ablation: SGDA + SAD against SGDA with a plain discriminator."""
+    rows = variant_rows(runs, paper, "sad", "normal")
+    header = ["task", "N", "M", "algo", "normal (ours)", "normal (paper)", "SAD (ours)", "SAD (paper)",
+              "SAD beats normal", "p (Welch)"]
+    return markdown_table(header, [r.cells() for r in rows]) if rows else "No grid runs with variants normal/sad.\n"
+
+
+def agents_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> str:
+    """The agent-count table: per (task, N, M, algo) the expert, the baseline and the S- method."""
+    rows = variant_rows(_varying(runs, ("task", "demos"), "n_agents"), paper, "sad", "none")
+    order = {t: i for i, t in enumerate(TASKS)}
+    rows.sort(key=lambda r: (order.get(r.labels[0], 9), r.labels[0], r.labels[2], r.labels[1],
+                             ALGOS.index(r.labels[3].lower())))  # by M, then N: the table's rows
+    experts = group(runs, ("task", "n_agents"), "expert_return")
+    out = []
+    for r in rows:
+        t, n, d, _ = r.labels
+        ex = Stat.of(sorted(set(experts.get((t, n), []))))  # every cell re-measures the same expert
+        ex_paper = paper_value(paper, t, n, d, "expert", "expert")
+        out.append([*r.cells()[:4], fmt_stat(ex), fmt_paper(ex_paper), *r.cells()[4:]])
+    header = ["task", "N", "M", "algo", "expert (ours)", "expert (paper)", "baseline (ours)", "baseline (paper)",
+              "S- (ours)", "S- (paper)", "S- beats baseline", "p (Welch)"]
+    return markdown_table(header, out) if out else "No grid runs with variants none/sad.\n"
+
+
+def real_rows(deploys: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> list[Row]:
+    """Per (task, robots, algo) with deploy runs: the S- policy's cumulative distance against the baseline's."""
+    runs = [{**m, "n_agents": _team_size(m)} for m in deploys]
+    by = group(runs, ("task", "n_agents", "algo", "variant"), "cumulative_distance")
+    keys = _sorted_keys((t, n, a) for (t, n, a, v) in by if a in ALGOS)
+    return [Row((t, n, a.upper()), compare(by.get((t, n, a, "sad"), []), by.get((t, n, a, "none"), []), False),
+                paper_value(paper, t, n, None, a, "sad", "cumulative_distance"),
+                paper_value(paper, t, n, None, a, "none", "cumulative_distance")) for t, n, a in keys]
+
+
+def real_table(deploys: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> str:
+    """The real-robot table: cumulative distance (lower is better) of every deployed policy, then for each
+    (task, robots, algo) whether the S- policy's is lower than the baseline's (Welch)."""
+    runs = [{**m, "n_agents": _team_size(m)} for m in deploys]
+    dist = group(runs, ("task", "n_agents", "policy", "algo", "variant"), "cumulative_distance")
+    lines = []
+    for t, n, pol, a, v in _sorted_keys(dist):
+        known = a in ALGOS
+        p = paper_value(paper, t, n, None, a, v, "cumulative_distance") if known else None
+        lines.append([t, n, pol, method_label(a, v) if known else str(pol),
+                      fmt_stat(Stat.of(dist[t, n, pol, a, v])), fmt_paper(p)])
+    if not lines:
+        return "No deploy runs.\n"
+    text = markdown_table(["task", "robots", "policy", "method", "cumulative distance (ours)",
+                           "cumulative distance (paper)"], lines)
+    pairs = [r.cells() for r in real_rows(deploys, paper)]
+    if pairs:
+        text += "\n" + markdown_table(["task", "robots", "algo", "baseline (ours)", "baseline (paper)", "S- (ours)",
+                                       "S- (paper)", "S- lower", "p (Welch)"], pairs)
+    return text
+
+
+def _team_size(m: Mapping[str, Any]) -> int | None:
+    """Deploy metrics count robots; the paper's pursuit row counts the 4 pursuers of a 4 + 1 team."""
+    if m.get("n_agents") is not None:
+        return int(m["n_agents"])
+    n = m.get("n_robots")
+    return None if n is None else int(n)
+
+
+def cells_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> str:
+    """Every cell of the grid: return and normalised score over seeds, beside the paper's return."""
+    g_ret = group(runs, CELL_KEY, "return_mean")
+    g_norm = group(runs, CELL_KEY, "normalized_score")
+    keys = _sorted_keys(set(g_ret) | set(g_norm))
+    rows = [[t, n, d, method_label(a, v), fmt_stat(Stat.of(g_ret.get(k, []))),
+             fmt_stat(Stat.of(g_norm.get(k, [])), 2), fmt_paper(paper_value(paper, t, n, d, a, v))]
+            for k in keys for (t, n, d, a, v) in [k]]
+    header = ["task", "N", "M", "method", "return (ours)", "normalised score (ours)", "return (paper)"]
+    return markdown_table(header, rows) if rows else "No grid runs.\n"
+
+
+# --- the main figure -------------------------------------------------------------------------------
+
+
+def main_figure(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]):
+    """Return against the number of demonstrations, one panel per (task, N): mean ± std over seeds of the
+    baselines and S- methods, the paper's values (where its tables give them) as open markers, the expert as
+    a horizontal line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = group(_varying(runs, ("task", "n_agents"), "demos"), CELL_KEY, "return_mean")
+    panels = _sorted_keys((t, n) for (t, n, *_rest) in g)
+    if not panels:
+        fig, ax = plt.subplots(figsize=(4, 3))
+        ax.text(0.5, 0.5, "no grid runs", ha="center", va="center")
+        ax.set_axis_off()
+        return fig
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.8), squeeze=False)
+    experts = group(runs, ("task", "n_agents"), "expert_return")
+    colors = {"ma-gail": "tab:blue", "ma-airl": "tab:red"}
+    styles = {"none": ("--", "o"), "normal": (":", "s"), "sad": ("-", "D")}
+    for ax, (t, n) in zip(axes[0], panels, strict=True):
+        for a in ALGOS:
+            for v in ("none", "sad"):  # the paper's four methods; the ablation is a table
+                pts = sorted((d, Stat.of(vals)) for (tt, nn, d, aa, vv), vals in g.items()
+                             if (tt, nn, aa, vv) == (t, n, a, v))
+                if not pts:
+                    continue
+                ls, mk = styles[v]
+                xs = [d for d, _ in pts]
+                ys = [s.mean for _, s in pts]
+                es = [0.0 if math.isnan(s.std) else s.std for _, s in pts]
+                ax.errorbar(xs, ys, yerr=es, color=colors[a], ls=ls, marker=mk, capsize=3, label=method_label(a, v))
+                ref = [(d, paper_value(paper, t, n, d, a, v)) for d in xs]
+                ref = [(d, p.mean) for d, p in ref if p is not None and p.demos is not None]
+                if ref:
+                    ax.scatter(*zip(*ref, strict=True), facecolors="none", edgecolors=colors[a], marker=mk, s=60)
+        if experts.get((t, n)):
+            ax.axhline(float(np.mean(experts[t, n])), color="k", ls="-", lw=1, label="expert")
+        ax.set_title(f"{t}, N = {n}")
+        ax.set_xlabel("demonstrations M (joint transitions)")
+        ax.set_ylabel("true return")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7, loc="best")
+    fig.suptitle("Return against the number of demonstrations (open markers: the paper)", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+# --- the whole report ------------------------------------------------------------------------------
+
+
+def report_markdown(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping[str, Any]],
+                    paper: Sequence[PaperValue], figure_name: str | None = "main_figure.png") -> str:
+    """The paper's results side by side with ours, as one Markdown document."""
+    seeds = sorted({m["seed"] for m in runs})
+    parts = [
+        "# Results against the paper\n",
+        f"{len(runs)} grid runs ({len(group(runs, CELL_KEY, 'return_mean'))} cells, seeds {seeds}), "
+        f"{len(deploys)} deploy runs. Ours: mean ± sample std over seeds (n = runs); the paper: mean ± std "
+        "over 5 seeds. 'missing': no run of that cell; p: Welch's two-sided t-test of the two sides.\n",
+        "## Return against the number of demonstrations (main figure)\n",
+        *([f"![main figure]({figure_name})\n"] if figure_name else []),
+        main_table(runs, paper),
+        "\n## SAD ablation (SGDA + SAD against SGDA with a plain discriminator)\n",
+        ablation_table(runs, paper),
+        "\n## Number of agents\n",
+        agents_table(runs, paper),
+        "\n## Real robots (cumulative distance, lower is better)\n",
+        real_table(deploys, paper),
+        "\n## Every cell\n",
+        cells_table(runs, paper),
+    ]
+    return "\n".join(parts)
+
+
+def comparisons(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping[str, Any]],
+                paper: Sequence[PaperValue]) -> list[dict[str, Any]]:
+    """The tables' comparisons as data (report.json): one dict per row."""
+    out = []
+
+    def add(table: str, rows: Sequence[Row], names: Sequence[str]) -> None:
+        for r in rows:
+            c = r.comparison
+            d = dict(zip(names, r.labels, strict=True))
+            d.update(table=table, holds=c.holds, p_value=None if math.isnan(c.p_value) else c.p_value)
+            for side, s, p in (("method", c.method, r.paper_method), ("baseline", c.baseline, r.paper_baseline)):
+                d[f"{side}_n"] = s.n
+                d[f"{side}_mean"] = None if s.n == 0 else s.mean
+                d[f"{side}_std"] = None if math.isnan(s.std) else s.std
+                d[f"{side}_paper"] = None if p is None else p.mean
+            out.append(d)
+
+    names = ("task", "n_agents", "demos", "algo")
+    add("s_vs_baseline", variant_rows(runs, paper, "sad", "none"), names)
+    add("sad_vs_normal", variant_rows(runs, paper, "sad", "normal"), names)
+    add("real", real_rows(deploys, paper), ("task", "n_agents", "algo"))
+    return out

@@ -1,0 +1,95 @@
+"""`sgf report`: the paper's tables and main figure from the grid's (and deploy runs') metrics.json files.
+
+Writes OUT/report.md (every table), OUT/{main,ablation,agents,real,cells}.md, OUT/main_figure.png and
+OUT/report.json (the comparisons as data), all at once: the folder is replaced whole at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from sgf_cli.config import ReportConfig
+from sgf_cli.errors import SgfError
+from sgf_cli.evaluation import report as rep
+from stages.io import atomic_dir
+
+
+def find_metrics(inputs: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """(grid runs, deploy runs) from metrics.json files under the inputs (files or folders)."""
+    files: list[Path] = []
+    for p in inputs:
+        if p.is_dir():
+            files += sorted(p.rglob("metrics.json"))
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise SgfError(f"report: no such file or folder {str(p)!r}")
+    runs, deploys = [], []
+    for f in files:
+        try:
+            m = json.loads(f.read_text())
+        except ValueError as e:
+            raise SgfError(f"report: {f} is not JSON ({e})") from None
+        if not isinstance(m, dict):
+            continue
+        if rep.is_grid_run(m):
+            runs.append(m)
+        elif rep.is_deploy_run(m):
+            deploys.append({**m, "source": str(f)})
+    return rep.dedupe(runs), rep.dedupe(deploys, ("source",))
+
+
+def paper_text(cfg: ReportConfig) -> str:
+    if cfg.paper:
+        p = Path(cfg.paper)
+        if not p.is_file():
+            raise SgfError(f"report.paper: no such file {cfg.paper!r}")
+        return p.read_text()
+    return resources.files("sgf_cli").joinpath("resources/paper_results.csv").read_text()
+
+
+def run(cfg: ReportConfig, inputs: list[Path], out: Path) -> dict[str, Any]:
+    try:
+        paper = rep.read_paper(paper_text(cfg))
+    except (KeyError, ValueError) as e:
+        raise SgfError(f"report.paper: not the paper_results.csv format ({e})") from None
+    runs, deploys = find_metrics(inputs)
+    if not runs and not deploys:
+        raise SgfError(f"report: no grid or deploy metrics.json under {', '.join(map(str, inputs))}")
+    fig = rep.main_figure(runs, paper)
+    rows = rep.comparisons(runs, deploys, paper)
+    with atomic_dir(out) as tmp:
+        (tmp / "report.md").write_text(rep.report_markdown(runs, deploys, paper))
+        (tmp / "main.md").write_text(rep.main_table(runs, paper))
+        (tmp / "ablation.md").write_text(rep.ablation_table(runs, paper))
+        (tmp / "agents.md").write_text(rep.agents_table(runs, paper))
+        (tmp / "real.md").write_text(rep.real_table(deploys, paper))
+        (tmp / "cells.md").write_text(rep.cells_table(runs, paper))
+        fig.savefig(tmp / "main_figure.png", dpi=120)
+        _close(fig)
+        summary = {"runs": len(runs), "deploys": len(deploys), "comparisons": rows}
+        (tmp / "report.json").write_text(json.dumps(summary, indent=2, default=_nan_none) + "\n")
+    n_cells = len(rep.group(runs, rep.CELL_KEY, "return_mean"))
+    held = sum(1 for r in rows if r["holds"])
+    tested = sum(1 for r in rows if r["holds"] is not None)
+    typer.echo(f"report: {len(runs)} runs in {n_cells} cells, {len(deploys)} deploy runs; the paper's direction "
+               f"holds in {held} of {tested} comparisons -> {out / 'report.md'}")
+    return summary
+
+
+def _close(fig: Any) -> None:
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def _nan_none(x: Any) -> Any:
+    if isinstance(x, float) and math.isnan(x):
+        return None
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")

@@ -140,6 +140,97 @@ def augment(
     stage.run(cfg, in_, out, expect)
 
 
+# --- the grid: one cell, a sweep of them, the report (issue 5) -------------------------------------
+
+
+@app.command()
+def cell(
+    task: Annotated[str, typer.Option(help="rendezvous | pursuit | vicsek.")],
+    n_agents: Annotated[int, typer.Option("--n-agents", help="Number of agents N.")],
+    demos: Annotated[int, typer.Option(help="M, demonstrations to train on (train.demo_unit).")],
+    algo: Annotated[str, typer.Option(help="ma-gail | ma-airl.")],
+    variant: Annotated[str, typer.Option(help="none (no symmetry) | normal (SGDA only) | sad (SGDA + SAD).")],
+    seed: Annotated[int, typer.Option(help="Training seed.")],
+    root: Annotated[str, typer.Option(help="Grid root: reads ROOT/teams/TASK-nN/, writes ROOT/cells/ID/.")] = (
+        "data/grid"),
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """One grid cell: train on its team's demos (augmented for normal/sad) with the train section's budget,
+    evaluate with the evaluate section's, write ROOT/cells/ID/{model,eval,metrics.json} (metrics.json last).
+    dvc.yaml's grid stages run this; `sgf sweep` runs the same code."""
+    from sgf_cli.config import validate_file
+    from stages import cell as stage
+
+    p = _params(params)
+    if p is not None:
+        validate_file(p)
+    c = stage.make_cell(root, task, n_agents, demos, algo, variant, seed)
+    m = stage.run_cell(stage.cell_job(c, p, set_))
+    typer.echo(f"cell {c.id}: return {m['return_mean']:.2f} ± {m['return_std']:.2f}, normalised score "
+               f"{m['normalized_score']:.2f} -> {c.metrics}")
+
+
+@app.command()
+def sweep(
+    backend: Annotated[str | None, typer.Option(help="local (a process pool) | ray (sweep.backend).")] = None,
+    address: Annotated[str | None, typer.Option(
+        help="Ray cluster to join, e.g. HOST:6379 or ray://HOST:10001; empty: start a local Ray "
+        "(sweep.address).")] = None,
+    jobs: Annotated[int | None, typer.Option("-j", "--jobs", help="Jobs at once; 0: the cores (local) or the "
+                                             "cluster's CPUs / threads (ray) (sweep.jobs).")] = None,
+    threads: Annotated[int | None, typer.Option(help="torch threads per job; 0: cores / jobs (sweep.threads).")] = (
+        None),
+    paper: Annotated[bool, typer.Option("--paper", help="Add the paper's full grid (paper.extent=[full]).")] = False,
+    match: Annotated[str | None, typer.Option(help="Only cells whose id contains this text, e.g. 'ma-airl-sad'.")] = (
+        None),
+    force: Annotated[bool, typer.Option("--force", help="Redo complete cells too.")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="List what would run, run nothing.")] = False,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Run the grid's teams (expert, demos, augmented demos) and cells in parallel, writing exactly what
+    dvc.yaml's grid stages write. A failing job is reported with its error and the others go on; a rerun
+    skips complete cells and redoes half-written or stale ones. Exits 1 if any job failed."""
+    from sgf_cli.config import SweepConfig, load, validate_file
+    from stages import sweep as stage
+
+    p = _params(params)
+    if p is not None:
+        validate_file(p)
+    sets = [*(set_ or []), *(["paper.extent=[full]"] if paper else [])]
+    cfg = load(SweepConfig, "sweep", p, sets, backend=backend, address=address, jobs=jobs, threads=threads)
+    result = stage.run(p, sets, cfg, match=(lambda i: match in i) if match else None, force=force,
+                       dry_run=dry_run)
+    if result.failed:
+        raise typer.Exit(1)
+
+
+@app.command()
+def report(
+    inputs: Annotated[list[Path] | None, typer.Argument(
+        help="Folders (searched for metrics.json) or metrics files: grid cells and deploy runs.")] = None,
+    out: Annotated[Path, typer.Option(help="Folder to write report.md, the tables, main_figure.png, "
+                                      "report.json.")] = Path("data/report"),
+    paper_csv: Annotated[str | None, typer.Option(
+        "--paper", help="The published numbers (CSV); default: the copy packaged with sgf (report.paper).")] = None,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """The paper's results from the grid's metrics: return against demos (main figure, PNG), the SAD
+    ablation, the agent-count and real-robot tables, as Markdown. Each cell: our mean ± std over seeds, the
+    paper's value, whether the paper's direction holds, Welch's p. Missing cells show as missing."""
+    from sgf_cli.config import ReportConfig, load, validate_file
+    from stages import report as stage
+
+    p = _params(params)
+    if p is not None:
+        validate_file(p)
+    cfg = load(ReportConfig, "report", p, set_, paper=paper_csv)
+    default = [d for d in (Path("data/grid"), Path("data/paper"), Path("data/deploy")) if d.exists()]
+    stage.run(cfg, inputs or default or [Path("data/grid")], out)
+
+
 def main() -> None:
     try:
         app()

@@ -1,0 +1,303 @@
+"""`sgf cell`: one cell of the paper's grid — train on its team's demos, evaluate, write metrics.json last.
+
+A cell is (task, N, M, algo, variant, seed) under a grid root (data/grid for the small default, data/paper
+for the paper's full grid). Its team (task, N) has an expert, demos and augmented demos, made by the
+train_expert -> collect -> augment stages. DVC runs `sgf cell` per matrix entry; `sgf sweep` runs the
+same `run_team` / `run_cell` in a process pool or on Ray, so both write the same artefacts:
+
+    ROOT/teams/TASK-nN/{expert/, demos.parquet, demos_aug.parquet}
+    ROOT/cells/TASK-nN-mM-ALGO-VARIANT-sSEED/{model/, eval/, metrics.json}
+
+A cell is complete when its metrics.json exists: it is written last and atomically, and removed before
+a cell is redone, so a killed cell is never taken for a finished one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from sgf_cli import __version__
+from sgf_cli.config import (
+    AugmentConfig,
+    CollectConfig,
+    EvaluateConfig,
+    GridConfig,
+    PaperConfig,
+    TaskConfig,
+    TrainConfig,
+    TrainExpertConfig,
+    load,
+)
+from sgf_cli.errors import SgfError
+from stages.io import write_json
+
+GRID_ROOT = "data/grid"
+PAPER_ROOT = "data/paper"
+TASK_ORDER = ("rendezvous", "pursuit", "vicsek")
+
+# What the variant means for training (the contract of `sgf train`): demos file, SGDA, SAD.
+VARIANT_FLAGS = {"none": (False, False), "normal": (True, False), "sad": (True, True)}
+
+
+@dataclass(frozen=True, order=True)
+class Team:
+    """The (task, N) whose expert and demos the cells of that task and N share."""
+
+    root: str
+    task: str
+    n_agents: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}-n{self.n_agents}"
+
+    @property
+    def dir(self) -> Path:
+        return Path(self.root) / "teams" / self.name
+
+    @property
+    def expert(self) -> Path:
+        return self.dir / "expert"
+
+    @property
+    def demos(self) -> Path:
+        return self.dir / "demos.parquet"
+
+    @property
+    def demos_aug(self) -> Path:
+        return self.dir / "demos_aug.parquet"
+
+    def outputs(self) -> tuple[Path, ...]:
+        return self.expert, self.demos, self.demos_aug
+
+
+@dataclass(frozen=True, order=True)
+class Cell:
+    root: str
+    task: str
+    n_agents: int
+    demos: int
+    algo: str
+    variant: str
+    seed: int
+
+    @property
+    def id(self) -> str:
+        return f"{self.task}-n{self.n_agents}-m{self.demos}-{self.algo}-{self.variant}-s{self.seed}"
+
+    @property
+    def team(self) -> Team:
+        return Team(self.root, self.task, self.n_agents)
+
+    @property
+    def dir(self) -> Path:
+        return Path(self.root) / "cells" / self.id
+
+    @property
+    def model(self) -> Path:
+        return self.dir / "model"
+
+    @property
+    def eval(self) -> Path:
+        return self.dir / "eval"
+
+    @property
+    def metrics(self) -> Path:
+        return self.dir / "metrics.json"
+
+    @property
+    def demos_file(self) -> Path:
+        """Augmented demos for SGDA (normal, sad), the original ones for the baseline."""
+        return self.team.demos if self.variant == "none" else self.team.demos_aug
+
+    def identity(self) -> dict[str, Any]:
+        return {"task": self.task, "n_agents": self.n_agents, "demos": self.demos, "algo": self.algo,
+                "variant": self.variant, "seed": self.seed}
+
+
+# --- the grid, as dvc.yaml's matrix stages expand it -----------------------------------------------
+
+
+def _product(root: str, tasks, agents, demos, algos, variants, seeds) -> list[Cell]:
+    return [Cell(root, t, n, m, a, v, s) for t in tasks for a in algos for v in variants for m in demos
+            for n in agents for s in seeds]
+
+
+def grid_cells(grid: GridConfig, root: str = GRID_ROOT) -> list[Cell]:
+    """dvc.yaml stage `grid`: every combination of the grid section's lists."""
+    return _product(root, grid.tasks, grid.agents, grid.demos, grid.algos, grid.variants, grid.seeds)
+
+
+def paper_cells(paper: PaperConfig, root: str = PAPER_ROOT) -> list[Cell]:
+    """dvc.yaml stages `paper_TASK` (main figure and SAD ablation) and `paper_TASK_agents` (agent counts),
+    present only while paper.extent is [full]."""
+    if not paper.extent:
+        return []
+    cells = []
+    for t in TASK_ORDER:
+        cells += _product(root, [t], paper.main_agents, getattr(paper, f"{t}_demos"), paper.algos,
+                          paper.main_variants, paper.seeds)
+        cells += _product(root, [t], paper.count_agents, getattr(paper, f"{t}_count_demos"), paper.algos,
+                          paper.count_variants, paper.seeds)
+    return cells
+
+
+def grid_teams(grid: GridConfig, root: str = GRID_ROOT) -> list[Team]:
+    """dvc.yaml stages grid_expert/grid_collect/grid_augment: every task x agents of the grid."""
+    return [Team(root, t, n) for t in grid.tasks for n in grid.agents]
+
+
+def paper_teams(paper: PaperConfig, root: str = PAPER_ROOT) -> list[Team]:
+    return [Team(root, t, n) for t in TASK_ORDER for n in paper.agents] if paper.extent else []
+
+
+def expand(params_file: str | Path | None, sets: list[str] | None = None) -> tuple[list[Team], list[Cell]]:
+    """Every team and cell the params ask for (the small grid, plus the paper's when switched on)."""
+    grid = load(GridConfig, "grid", params_file, sets)
+    paper = load(PaperConfig, "paper", params_file, sets)
+    return grid_teams(grid) + paper_teams(paper), grid_cells(grid) + paper_cells(paper)
+
+
+# --- resolved configs: what a worker needs, without the params file -------------------------------
+
+
+@dataclass(frozen=True)
+class TeamJob:
+    team: Team
+    task: TaskConfig
+    train_expert: TrainExpertConfig
+    collect: CollectConfig
+    augment: AugmentConfig
+
+    @property
+    def hash(self) -> str:
+        return _hash(self)
+
+
+@dataclass(frozen=True)
+class CellJob:
+    cell: Cell
+    task: TaskConfig
+    train: TrainConfig
+    evaluate: EvaluateConfig
+    team_hash: str
+
+    @property
+    def hash(self) -> str:
+        return _hash(self)
+
+
+def _hash(job: Any) -> str:
+    blob = json.dumps({"sgf": __version__, **dataclasses.asdict(job)}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _task_cfg(params_file, sets, task: str, n: int) -> TaskConfig:
+    return load(TaskConfig, "task", params_file, sets, name=task, n_agents=n)
+
+
+def team_job(team: Team, params_file: str | Path | None, sets: list[str] | None = None) -> TeamJob:
+    """The configs `sgf train-expert/collect/augment --task T --n-agents N` get from the same params."""
+    return TeamJob(
+        team=team,
+        task=_task_cfg(params_file, sets, team.task, team.n_agents),
+        train_expert=load(TrainExpertConfig, "train_expert", params_file, sets),
+        collect=load(CollectConfig, "collect", params_file, sets, expert=str(team.expert)),
+        augment=load(AugmentConfig, "augment", params_file, sets),
+    )
+
+
+def cell_job(cell: Cell, params_file: str | Path | None, sets: list[str] | None = None) -> CellJob:
+    """The train and evaluate configs of a cell: the train section with the cell's algo, variant, M, seed."""
+    sgda, sad = VARIANT_FLAGS[cell.variant]
+    return CellJob(
+        cell=cell,
+        task=_task_cfg(params_file, sets, cell.task, cell.n_agents),
+        train=load(TrainConfig, "train", params_file, sets, algo=cell.algo, sgda=sgda, sad=sad,
+                   n_demos=cell.demos, seed=cell.seed),
+        evaluate=load(EvaluateConfig, "evaluate", params_file, sets),
+        team_hash=team_job(cell.team, params_file, sets).hash,
+    )
+
+
+def make_cell(root: str, task: str, n_agents: int, demos: int, algo: str, variant: str, seed: int) -> Cell:
+    from sgf_cli.config import ALGOS, VARIANTS
+
+    if algo not in ALGOS:
+        raise SgfError(f"cell.algo: unknown {algo!r}; known: {', '.join(ALGOS)}")
+    if variant not in VARIANTS:
+        raise SgfError(f"cell.variant: unknown {variant!r}; known: {', '.join(VARIANTS)}")
+    if demos < 1 or n_agents < 1 or seed < 0:
+        raise SgfError(f"cell: demos and agents must be >= 1 and seed >= 0, got M={demos}, N={n_agents}, "
+                       f"seed={seed}")
+    return Cell(root, task, n_agents, demos, algo, variant, seed)
+
+
+# --- running ---------------------------------------------------------------------------------------
+
+
+def team_complete(team: Team, base: Path = Path(".")) -> bool:
+    """Each team stage writes its output atomically, and augment runs last."""
+    return all((base / p).exists() for p in team.outputs())
+
+
+def cell_state(job: CellJob, base: Path = Path(".")) -> str:
+    """'complete' (metrics.json of these configs), 'stale' (of other configs), 'partial' or 'absent'."""
+    m = base / job.cell.metrics
+    if m.is_file():
+        try:
+            h = json.loads(m.read_text()).get("cell", {}).get("config_hash")
+        except (ValueError, AttributeError):
+            return "partial"
+        return "complete" if h == job.hash else "stale"
+    return "partial" if (base / job.cell.dir).exists() else "absent"
+
+
+def run_team(job: TeamJob, base: Path = Path(".")) -> None:
+    """train_expert -> collect -> augment for one team, each writing atomically."""
+    from stages import augment, collect, train_expert
+
+    team = job.team
+    train_expert.run(job.task, job.train_expert, base / team.expert)
+    collect.run(job.task, replace(job.collect, expert=str(base / team.expert)), base / team.demos)
+    augment.run(job.augment, base / team.demos, base / team.demos_aug, job.task)
+
+
+def run_cell(job: CellJob, base: Path = Path(".")) -> dict[str, Any]:
+    """Train on the cell's demos, evaluate, then write ROOT/cells/ID/metrics.json (the evaluation's
+    metrics, the cell's identity and timings)."""
+    from stages import evaluate, train
+
+    cell = job.cell
+    demos = base / cell.demos_file
+    if not demos.is_file():
+        raise SgfError(f"cell {cell.id}: no demos {demos} (run the team's stages first: "
+                       f"train_expert, collect, augment for {cell.team.name})")
+    out = base / cell.dir
+    (out / "metrics.json").unlink(missing_ok=True)  # from here on the cell is not complete
+    t0 = time.perf_counter()
+    train.run(job.task, job.train, demos, base / cell.model)
+    t1 = time.perf_counter()
+    evaluate.run(job.task, job.evaluate, base / cell.model, base / cell.eval)
+    t2 = time.perf_counter()
+    metrics = json.loads((base / cell.eval / "metrics.json").read_text())
+    for k, v in cell.identity().items():
+        if k in metrics and metrics[k] != v and k != "seed":
+            raise SgfError(f"cell {cell.id}: the evaluation reports {k}={metrics[k]!r}, the cell is {v!r}")
+    metrics.update(cell.identity())
+    metrics["cell"] = {"id": cell.id, "root": cell.root, "config_hash": job.hash, "team_hash": job.team_hash,
+                       "train_s": round(t1 - t0, 2), "evaluate_s": round(t2 - t1, 2), "sgf_version": __version__}
+    write_json(base / cell.metrics, metrics)
+    return metrics
+
+
+def clear_cell(cell: Cell, base: Path = Path(".")) -> None:
+    """Remove a half-written or stale cell before it is redone."""
+    shutil.rmtree(base / cell.dir, ignore_errors=True)

@@ -1,0 +1,311 @@
+"""`sgf sweep`: the grid's teams and cells in parallel, in a local process pool or on a Ray cluster.
+
+Each job runs stages.cell.run_team / run_cell, so a cell writes exactly the artefacts its DVC stage would
+and `sgf report` (or `dvc commit` then `dvc metrics show`) reads either. A team's cells start when the
+team's demos exist. A failing job is reported with its error (its traceback in ROOT/logs/ID.log) and the
+others go on; rerunning skips complete cells (metrics.json of the same configs) and redoes half-written or
+stale ones.
+
+On Ray, workers need not share a file system with the driver: a team job returns its outputs as a tar
+archive, cells get their demos file from the object store and return their cell folder the same way,
+and the driver unpacks each atomically into place.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import shutil
+import sys
+import tarfile
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import typer
+from tqdm import tqdm
+
+from sgf_cli.config import SweepConfig
+from sgf_cli.errors import SgfError
+from stages.cell import CellJob, TeamJob, cell_job, cell_state, clear_cell, expand, team_complete, team_job
+
+WORKER_ENV = {"TQDM_MININTERVAL": "15"}  # cells' own bars go to their logs: a line every 15 s is plenty
+
+
+@dataclass
+class SweepResult:
+    done: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)  # job name -> error
+    wall_s: float = 0.0
+
+    def summary(self) -> str:
+        return (f"sweep: {len(self.done)} run, {len(self.skipped)} already complete, {len(self.failed)} failed "
+                f"in {self.wall_s:.0f} s")
+
+
+def _name(job: TeamJob | CellJob) -> str:
+    if isinstance(job, TeamJob):
+        return f"team {job.team.root}/{job.team.name}"
+    return f"cell {job.cell.root}/{job.cell.id}"
+
+
+def _log_path(job: TeamJob | CellJob) -> Path:
+    if isinstance(job, TeamJob):
+        return Path(job.team.root) / "logs" / f"team-{job.team.name}.log"
+    return Path(job.cell.root) / "logs" / f"{job.cell.id}.log"
+
+
+# --- what a worker runs ----------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _logged(path: Path) -> Iterator[None]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        yield
+
+
+def _execute(job: TeamJob | CellJob, base: Path) -> tuple[str, str]:
+    """Run one job under `base`, its output in its log; ('ok', '') or ('error', one line), never raises."""
+    from stages.cell import run_cell, run_team
+
+    log = base / _log_path(job)
+    try:
+        with _logged(log):
+            try:
+                if isinstance(job, TeamJob):
+                    run_team(job, base)
+                else:
+                    run_cell(job, base)
+            except BaseException:
+                traceback.print_exc()
+                raise
+        return "ok", ""
+    except SgfError as e:
+        return "error", str(e)
+    except BaseException as e:  # a worker must report, not die: the sweep goes on
+        return "error", f"{type(e).__name__}: {e}".splitlines()[0]
+
+
+def _init_worker(threads: int) -> None:
+    os.environ.update(WORKER_ENV, OMP_NUM_THREADS=str(threads))
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _local_job(job: TeamJob | CellJob, base: str) -> tuple[str, str]:
+    return _execute(job, Path(base))
+
+
+def _pack(base: Path, paths: list[Path]) -> bytes:
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+        for p in paths:
+            if (base / p).exists():
+                tar.add(base / p, arcname=str(p))
+    return buf.getvalue()
+
+
+def _remote_job(job: TeamJob | CellJob, demos: bytes | None, threads: int) -> tuple[str, str, bytes]:
+    """A Ray task: run in a scratch folder, return the outputs (and the log) as a tar archive."""
+    _init_worker(threads)
+    with tempfile.TemporaryDirectory(prefix="sgf-sweep-") as tmp:
+        base = Path(tmp)
+        if isinstance(job, CellJob) and demos is not None:
+            dst = base / job.cell.demos_file
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.write_bytes(demos)
+        status, msg = _execute(job, base)
+        outs = list(job.team.outputs()) if isinstance(job, TeamJob) else [job.cell.dir]
+        return status, msg, _pack(base, outs + [_log_path(job)])
+
+
+def _unpack(blob: bytes, base: Path) -> None:
+    """Put each top-level output of an archive in place atomically (a folder replaces a folder whole)."""
+    from stages.io import atomic_dir, atomic_file
+
+    with tempfile.TemporaryDirectory(prefix=".sgf-unpack-", dir=base) as tmp:
+        with tarfile.open(fileobj=io.BytesIO(blob), mode="r:gz") as tar:
+            tar.extractall(tmp, filter="data")
+            names = [m.name for m in tar.getmembers()]
+        tops = {n for n in names if not any(n.startswith(o + "/") for o in names if o != n)}
+        for name in sorted(tops):
+            src, dst = Path(tmp) / name, base / name
+            if src.is_dir():
+                with atomic_dir(dst) as d:
+                    shutil.rmtree(d)
+                    shutil.copytree(src, d)
+            else:
+                with atomic_file(dst) as f:
+                    shutil.copyfile(src, f)
+
+
+# --- backends --------------------------------------------------------------------------------------
+
+
+class _Local:
+    """A process pool (spawned: torch and fork do not mix) sized to the cores."""
+
+    def __init__(self, jobs: int, threads: int, base: Path):
+        self.jobs, self.threads, self.base = jobs, threads, base
+        self._new_pool()
+
+    def _new_pool(self) -> None:
+        import multiprocessing
+
+        self.pool = ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_init_worker, initargs=(self.threads,))
+
+    def submit(self, job: TeamJob | CellJob) -> Future:
+        return self.pool.submit(_local_job, job, str(self.base))
+
+    def wait(self, handles: list[Future]) -> list[tuple[Future, tuple[str, str]]]:
+        finished, _ = wait(handles, return_when=FIRST_COMPLETED)
+        out = []
+        for f in finished:
+            try:
+                out.append((f, f.result()))
+            except BrokenProcessPool:
+                out.append((f, ("broken", "a worker process died (killed, out of memory or crashed)")))
+        if any(r[0] == "broken" for _, r in out):
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            self._new_pool()
+        return out
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class _Ray:
+    """Tasks on a Ray cluster (or a local Ray); outputs come back as archives, see the module doc."""
+
+    def __init__(self, address: str, jobs: int, threads: int, base: Path):
+        try:
+            import ray
+        except ImportError:
+            raise SgfError("sweep.backend: ray is not installed (pip install 'sgf[ray]')") from None
+        self.ray, self.base, self.threads = ray, base, threads
+        self._own = not ray.is_initialized()
+        if self._own:
+            env = {"env_vars": {**WORKER_ENV, "OMP_NUM_THREADS": str(threads)}}
+            kwargs: dict[str, Any] = {"runtime_env": env, "include_dashboard": False, "log_to_driver": False}
+            if address:
+                ray.init(address=address, **kwargs)
+            else:
+                ray.init(num_cpus=(jobs * threads) or None, **kwargs)
+        self.fn = ray.remote(num_cpus=threads, max_retries=0)(_remote_job)
+        self._demos: dict[Path, Any] = {}
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.jobs = jobs or max(1, cpus // threads)
+
+    def submit(self, job: TeamJob | CellJob):
+        demos = None
+        if isinstance(job, CellJob):
+            path = self.base / job.cell.demos_file
+            if path not in self._demos:
+                self._demos[path] = self.ray.put(path.read_bytes())
+            demos = self._demos[path]
+        return self.fn.remote(job, demos, self.threads)
+
+    def wait(self, handles: list) -> list[tuple[Any, tuple[str, str]]]:
+        ready, _ = self.ray.wait(handles, num_returns=1)
+        out = []
+        for h in ready:
+            try:
+                status, msg, blob = self.ray.get(h)
+                _unpack(blob, self.base)
+            except Exception as e:  # the task or its node died
+                status, msg = "error", f"ray: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+            out.append((h, (status, msg)))
+        return out
+
+    def close(self) -> None:
+        if self._own:
+            self.ray.shutdown()
+
+
+# --- the sweep -------------------------------------------------------------------------------------
+
+
+def plan(params_file: str | Path | None, sets: list[str] | None, base: Path = Path("."),
+         match: Callable[[str], bool] | None = None, force: bool = False
+         ) -> tuple[list[TeamJob], list[CellJob], list[CellJob]]:
+    """(teams to make, cells to run, cells already complete) for the params."""
+    teams, cells = expand(params_file, sets)
+    cjobs = [cell_job(c, params_file, sets) for c in cells if match is None or match(c.id)]
+    todo = [j for j in cjobs if force or cell_state(j, base) != "complete"]
+    done = [j for j in cjobs if j not in todo]
+    needed = {j.cell.team for j in todo}
+    tjobs = [team_job(t, params_file, sets) for t in teams if t in needed and not team_complete(t, base)]
+    return tjobs, todo, done
+
+
+def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig, base: Path = Path("."),
+        match: Callable[[str], bool] | None = None, force: bool = False, dry_run: bool = False) -> SweepResult:
+    t0 = time.perf_counter()
+    tjobs, todo, done = plan(params_file, sets, base, match, force)
+    result = SweepResult(skipped=[_name(j) for j in done])
+    cores = os.cpu_count() or 1
+    if dry_run:
+        for j in [*tjobs, *todo]:
+            typer.echo(f"would run {_name(j)}")
+        typer.echo(f"{len(tjobs)} teams and {len(todo)} cells to run, {len(done)} complete")
+        return result
+    if not todo:
+        typer.echo(f"sweep: all {len(done)} cells complete")
+        return result
+    jobs = cfg.jobs or (cores if cfg.backend == "local" else 0)
+    threads = cfg.threads or max(1, cores // max(1, jobs or cores))
+    for j in todo:
+        clear_cell(j.cell, base)
+    backend = _Local(jobs, threads, base) if cfg.backend == "local" else _Ray(cfg.address, jobs, threads, base)
+    waiting: dict[Any, list[CellJob]] = {}  # team -> its cells
+    for j in todo:
+        waiting.setdefault(j.cell.team, []).append(j)
+    ready = [j for team, js in waiting.items() if team not in {t.team for t in tjobs} for j in js]
+    queue: list[TeamJob | CellJob] = [*tjobs, *ready]
+    inflight: dict[Any, TeamJob | CellJob] = {}
+    attempts: dict[str, int] = {}
+    try:
+        with tqdm(total=len(tjobs) + len(todo), desc=f"sweep ({cfg.backend}, {backend.jobs} at once)",
+                  unit="job", file=sys.stderr) as bar:
+            while queue or inflight:
+                while queue and len(inflight) < backend.jobs:
+                    job = queue.pop(0)
+                    inflight[backend.submit(job)] = job
+                for handle, (status, msg) in backend.wait(list(inflight)):
+                    job = inflight.pop(handle)
+                    name = _name(job)
+                    if status == "broken" and attempts.get(name, 0) == 0:
+                        attempts[name] = 1
+                        queue.insert(0, job)  # a neighbour may have killed the pool: one more try
+                        continue
+                    bar.update()
+                    if status == "ok":
+                        result.done.append(name)
+                        if isinstance(job, TeamJob):
+                            queue += waiting.get(job.team, [])
+                    else:
+                        result.failed[name] = msg
+                        tqdm.write(f"failed {name}: {msg} (log: {_log_path(job)})", file=sys.stderr)
+                        if isinstance(job, TeamJob):
+                            for cj in waiting.get(job.team, []):
+                                result.failed[_name(cj)] = f"its team {job.team.name} failed"
+                                bar.update()
+                    bar.set_postfix(failed=len(result.failed))
+    finally:
+        backend.close()
+    result.wall_s = time.perf_counter() - t0
+    typer.echo(result.summary())
+    for name, msg in result.failed.items():
+        typer.echo(f"  failed {name}: {msg}")
+    return result

@@ -8,8 +8,10 @@ over worlds or agents in Python.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
@@ -126,6 +128,13 @@ class Task(ABC):
     def observe(self, state: Any) -> torch.Tensor:
         """[B, N, obs_dim]: the one observation function of training, evaluation and deployment."""
 
+    def step_observe(self, state: Any, action: torch.Tensor) -> tuple[Any, torch.Tensor, torch.Tensor, torch.Tensor,
+                                                                      torch.Tensor]:
+        """step, then observe the next state: what the vector env calls. Tasks override it to share the
+        pairwise geometry between the reward and the observation; the result is the same."""
+        nxt, reward, terminated, truncated = self.step(state, action)
+        return nxt, reward, terminated, truncated, self.observe(nxt)
+
     @abstractmethod
     def global_state(self, state: Any) -> torch.Tensor:
         """[B, state_dim]: everything but the clock, in the state layout."""
@@ -187,6 +196,100 @@ def gather_neighbours(x: torch.Tensor, order: torch.Tensor) -> torch.Tensor:
     return x.gather(2, order.unsqueeze(-1).expand(*order.shape, x.shape[-1]))
 
 
+@dataclass(frozen=True)
+class Pairs:
+    """Pairwise offsets of one batch of agents, row i and column j: dx = x_j - x_i. The reward of a step
+    and the observation of the state it reaches share one."""
+
+    dx: torch.Tensor  # [B, N, N]
+    dy: torch.Tensor  # [B, N, N]
+    dist: torch.Tensor  # [B, N, N], sqrt(dx^2 + dy^2): symmetric in (dx, dy), so exactly D4-invariant
+
+
+def pairs(pos: torch.Tensor, offset: Callable[[torch.Tensor], torch.Tensor] | None = None) -> Pairs:
+    """The Pairs of positions [B, N, 2]; `offset` maps raw differences (e.g. to the minimum image).
+    x and y are kept apart: [B, N, N] tensors vectorise, a trailing axis of 2 does not."""
+    x, y = pos[..., 0], pos[..., 1]
+    dx, dy = x[:, None, :] - x[:, :, None], y[:, None, :] - y[:, :, None]
+    if offset is not None:
+        dx, dy = offset(dx), offset(dy)
+    return Pairs(dx, dy, (dx * dx + dy * dy).sqrt())
+
+
+NETWORK_MIN_ROWS = 2048  # below this many agents in a batch one torch.sort is cheaper than a sorting network
+
+
+@functools.cache
+def sorting_network(n: int) -> tuple[tuple[int, int], ...]:
+    """Compare-exchange pairs (i < j) that sort n items: Batcher's odd-even merge sort on the next power
+    of two, less the comparators that touch the padding (padding sorts last, so they never swap)."""
+    pairs_: list[tuple[int, int]] = []
+
+    def merge(lo: int, length: int, r: int) -> None:
+        step = 2 * r
+        if step < length:
+            merge(lo, length, step)
+            merge(lo + r, length, step)
+            pairs_.extend((i, i + r) for i in range(lo + r, lo + length - r, step))
+        else:
+            pairs_.append((lo, lo + r))
+
+    def sort(lo: int, length: int) -> None:
+        if length > 1:
+            sort(lo, length // 2)
+            sort(lo + length // 2, length // 2)
+            merge(lo, length, 1)
+
+    sort(0, 1 << max(0, (n - 1).bit_length()))
+    return tuple((i, j) for i, j in pairs_ if j < n)
+
+
+def sort_rows(keys: torch.Tensor) -> torch.Tensor:
+    """Each row of keys [M, K] sorted ascending. For many short rows a sorting network of column-wide
+    min/max (about K log^2 K vector ops) beats M small sorts; its result is the same."""
+    m, k = keys.shape
+    if m < NETWORK_MIN_ROWS or k < 2:
+        return keys.sort(dim=-1).values
+    cols = list(keys.t().contiguous().unbind(0))  # a private copy: every column may be overwritten
+    spare = torch.empty_like(cols[0])
+    for i, j in sorting_network(k):
+        lo, hi = cols[i], cols[j]
+        torch.minimum(lo, hi, out=spare)
+        torch.maximum(lo, hi, out=hi)
+        cols[i], spare = spare, lo
+    return torch.stack(cols, 1)
+
+
+def nearest_first(dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest-first order of the other agents from distances [B, N, N] (row i, column j): (index
+    [B, N, N-1], distance [B, N, N-1]), ties broken by the lower index as a stable sort would. Distances
+    are invariant under the group, so the order is too and observe stays equivariant.
+
+    A float32 distance d >= 0 widened to float64 has 29 zero low bits whose int64 pattern orders like d:
+    j goes into those bits, so one sort of unique keys yields both the order and the sorted distances."""
+    b, n, _ = dist.shape
+    if dist.dtype != torch.float32:
+        order = dist.masked_fill(torch.eye(n, dtype=torch.bool, device=dist.device), math.inf)
+        order = order.argsort(dim=-1, stable=True)[..., : n - 1]
+        return order, dist.gather(-1, order)
+    keys = dist.double().view(torch.int64) | torch.arange(n, device=dist.device)
+    others = keys.view(b, n * n)[:, 1:].reshape(b, n - 1, n + 1)[:, :, :-1]  # the diagonal left out
+    srt = sort_rows(others.reshape(b * n, n - 1)).view(b, n, n - 1)
+    return srt & 0xFFFFFFF, srt.view(torch.float64).float()  # widening rounds the index bits away
+
+
+def write_neighbours(out: torch.Tensor, order: torch.Tensor,
+                     columns: Sequence[tuple[torch.Tensor, float]]) -> None:
+    """Fill out [B, N, (N-1)*F] with F features per neighbour, nearest first: column c is (x, scale)
+    with x either [B, N, N] (row i, column j; gathered by `order`) or already ordered [B, N, N-1],
+    written as x / scale. One interleaving copy at the end instead of F strided writes."""
+    b, n, k = order.shape
+    buf = torch.empty(len(columns), b, n, k, dtype=out.dtype, device=out.device)
+    for c, (x, scale) in enumerate(columns):
+        torch.div(x if x.shape[2] == k else x.gather(2, order), scale, out=buf[c])
+    out.view(b, n, k, len(columns)).copy_(buf.permute(1, 2, 3, 0))
+
+
 def neighbour_features(count: int, prefix: str = "nb") -> tuple[Feature, ...]:
     """Layout of (relative position, relative velocity, distance) for `count` neighbours."""
     out: list[Feature] = []
@@ -201,6 +304,7 @@ def uniform(generator: torch.Generator, shape: tuple[int, ...], half: float) -> 
 
 
 __all__ = [
-    "Layout", "Task", "TaskParamError", "gather_neighbours", "neighbour_features", "neighbour_order",
-    "point_mass_step", "replace_where", "select", "uniform",
+    "Layout", "Pairs", "Task", "TaskParamError", "gather_neighbours", "nearest_first", "neighbour_features",
+    "neighbour_order", "pairs", "point_mass_step", "replace_where", "select", "sort_rows", "sorting_network",
+    "uniform", "write_neighbours",
 ]

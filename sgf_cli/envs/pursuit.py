@@ -17,11 +17,12 @@ import torch
 from sgf_cli.envs.base import (
     Task,
     TaskParamError,
-    gather_neighbours,
+    nearest_first,
     neighbour_features,
-    neighbour_order,
+    pairs,
     point_mass_step,
     uniform,
+    write_neighbours,
 )
 from sgf_cli.symmetry import Feature, Layout, Layouts
 
@@ -153,16 +154,20 @@ class Pursuit(Task):
 
     def observe(self, state: PursuitState) -> torch.Tensor:
         b, n = state.pos.shape[:2]
-        rel_p = state.pos[:, None, :, :] - state.pos[:, :, None, :]
-        rel_v = state.vel[:, None, :, :] - state.vel[:, :, None, :]
-        order, dist = neighbour_order(rel_p)
-        nb = torch.cat([gather_neighbours(rel_p, order) / self.r_c, gather_neighbours(rel_v, order) / self.v_max,
-                        dist.unsqueeze(-1) / self.r_c], dim=-1)
+        geometry = pairs(state.pos)
+        order, dist = nearest_first(geometry.dist)
+        obs = torch.empty(b, n, 9 + 5 * (n - 1), dtype=state.pos.dtype)
         e_rel = state.evader_pos[:, None, :] - state.pos
-        e_vel = state.evader_vel[:, None, :] - state.vel
-        e_dist = e_rel.norm(dim=-1, keepdim=True)
-        return torch.cat([state.pos / self.half, state.vel / self.v_max, e_rel / self.r_o, e_vel / self.v_max,
-                          e_dist / self.r_o, nb.reshape(b, n, -1)], dim=-1)
+        torch.div(state.pos, self.half, out=obs[..., 0:2])
+        torch.div(state.vel, self.v_max, out=obs[..., 2:4])
+        torch.div(e_rel, self.r_o, out=obs[..., 4:6])
+        torch.div(state.evader_vel[:, None, :] - state.vel, self.v_max, out=obs[..., 6:8])
+        torch.div(e_rel.norm(dim=-1, keepdim=True), self.r_o, out=obs[..., 8:9])
+        vx, vy = state.vel[..., 0], state.vel[..., 1]
+        write_neighbours(obs[..., 9:], order, [
+            (geometry.dx, self.r_c), (geometry.dy, self.r_c), (vx[:, None, :] - vx[:, :, None], self.v_max),
+            (vy[:, None, :] - vy[:, :, None], self.v_max), (dist, self.r_c)])
+        return obs
 
     def global_state(self, state: PursuitState) -> torch.Tensor:
         b = state.pos.shape[0]

@@ -8,13 +8,15 @@ from functools import cached_property
 import torch
 
 from sgf_cli.envs.base import (
+    Pairs,
     Task,
     TaskParamError,
-    gather_neighbours,
+    nearest_first,
     neighbour_features,
-    neighbour_order,
+    pairs,
     point_mass_step,
     uniform,
+    write_neighbours,
 )
 from sgf_cli.symmetry import Feature, Layout, Layouts
 
@@ -72,26 +74,41 @@ class Rendezvous(Task):
         return RendezvousState(pos, torch.zeros_like(pos), torch.zeros(batch, dtype=torch.long))
 
     def step(self, state: RendezvousState, action: torch.Tensor):
+        nxt, a = self._move(state, action)
+        return (nxt, *self._outcome(nxt, a, pairs(nxt.pos)))
+
+    def step_observe(self, state: RendezvousState, action: torch.Tensor):
+        nxt, a = self._move(state, action)
+        geometry = pairs(nxt.pos)
+        return (nxt, *self._outcome(nxt, a, geometry), self._observe(nxt, geometry))
+
+    def observe(self, state: RendezvousState) -> torch.Tensor:
+        return self._observe(state, pairs(state.pos))
+
+    def _move(self, state: RendezvousState, action: torch.Tensor) -> tuple[RendezvousState, torch.Tensor]:
         a = action.clamp(-1.0, 1.0)
         pos, vel = point_mass_step(state.pos, state.vel, a, dt=self.dt, damping=self.damping,
                                    a_max=self.a_max, v_max=self.v_max, half=self.half)
-        t = state.t + 1
+        return RendezvousState(pos, vel, state.t + 1), a
+
+    def _outcome(self, nxt: RendezvousState, a: torch.Tensor, geometry: Pairs):
         n = self.n_agents
-        dist = (pos[:, None, :, :] - pos[:, :, None, :]).norm(dim=-1)
-        spread = dist.clamp(max=self.r_c).sum((1, 2)) / (n * (n - 1) * self.r_c)
+        spread = geometry.dist.clamp(max=self.r_c).sum((1, 2)) / (n * (n - 1) * self.r_c)
         cost = self.action_cost * (a * a).sum(-1).mean(-1)
         reward = (-(spread + cost))[:, None].expand(-1, n)
-        terminated = torch.zeros_like(t, dtype=torch.bool)
-        return RendezvousState(pos, vel, t), reward, terminated, t >= self.max_steps
+        return reward, torch.zeros_like(nxt.t, dtype=torch.bool), nxt.t >= self.max_steps
 
-    def observe(self, state: RendezvousState) -> torch.Tensor:
+    def _observe(self, state: RendezvousState, geometry: Pairs) -> torch.Tensor:
         b, n = state.pos.shape[:2]
-        rel_p = state.pos[:, None, :, :] - state.pos[:, :, None, :]
-        rel_v = state.vel[:, None, :, :] - state.vel[:, :, None, :]
-        order, dist = neighbour_order(rel_p)
-        nb = torch.cat([gather_neighbours(rel_p, order) / self.r_c, gather_neighbours(rel_v, order) / self.v_max,
-                        dist.unsqueeze(-1) / self.r_c], dim=-1)
-        return torch.cat([state.pos / self.half, state.vel / self.v_max, nb.reshape(b, n, -1)], dim=-1)
+        order, dist = nearest_first(geometry.dist)
+        obs = torch.empty(b, n, 4 + 5 * (n - 1), dtype=state.pos.dtype)
+        torch.div(state.pos, self.half, out=obs[..., 0:2])
+        torch.div(state.vel, self.v_max, out=obs[..., 2:4])
+        vx, vy = state.vel[..., 0], state.vel[..., 1]
+        write_neighbours(obs[..., 4:], order, [
+            (geometry.dx, self.r_c), (geometry.dy, self.r_c), (vx[:, None, :] - vx[:, :, None], self.v_max),
+            (vy[:, None, :] - vy[:, :, None], self.v_max), (dist, self.r_c)])
+        return obs
 
     def global_state(self, state: RendezvousState) -> torch.Tensor:
         b = state.pos.shape[0]

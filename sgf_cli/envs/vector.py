@@ -45,8 +45,7 @@ class VecEnv:
         return self.task.global_state(self.state)
 
     def step(self, action: torch.Tensor) -> StepOut:
-        state, reward, term, trunc = self.task.step(self.state, action)
-        obs = self.task.observe(state)
+        state, reward, term, trunc, obs = self.task.step_observe(self.state, action)
         done = term | trunc
         self._ret = self._ret + reward[:, 0]
         ep_ret = torch.where(done, self._ret, 0.0)
@@ -55,7 +54,8 @@ class VecEnv:
         if bool(done.any()):
             fresh = self.task.reset(self.generator, int(done.sum()))
             state = replace_where(done, state, fresh)
-            obs = self.task.observe(state)
+            obs = obs.clone()
+            obs[done] = self.task.observe(fresh)  # worlds are independent: observe only the new ones
             self._ret = torch.where(done, 0.0, self._ret)
         self.state = state
         return StepOut(obs, reward, term, trunc, final_obs, final_global, ep_ret, ep_len)

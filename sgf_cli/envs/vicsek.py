@@ -12,7 +12,7 @@ from functools import cached_property
 
 import torch
 
-from sgf_cli.envs.base import Task, TaskParamError, gather_neighbours, neighbour_order, uniform
+from sgf_cli.envs.base import Task, TaskParamError, nearest_first, pairs, uniform, write_neighbours
 from sgf_cli.symmetry import Feature, Layout, Layouts
 
 
@@ -90,12 +90,14 @@ class Vicsek(Task):
 
     def observe(self, state: VicsekState) -> torch.Tensor:
         b, n = state.pos.shape[:2]
-        rel = self._relative(state)
-        order, dist = neighbour_order(rel)
-        heads = state.heading[:, None, :, :].expand(b, n, n, 2)
-        nb = torch.cat([gather_neighbours(rel, order) / self.r_v, gather_neighbours(heads, order),
-                        dist.unsqueeze(-1) / self.r_v], dim=-1)
-        return torch.cat([state.heading, nb.reshape(b, n, -1)], dim=-1)
+        geometry = pairs(state.pos, self.min_image)
+        order, dist = nearest_first(geometry.dist)
+        obs = torch.empty(b, n, 2 + 5 * (n - 1), dtype=state.pos.dtype)
+        obs[..., 0:2] = state.heading
+        hx, hy = state.heading[:, None, :, 0].expand(b, n, n), state.heading[:, None, :, 1].expand(b, n, n)
+        write_neighbours(obs[..., 2:], order, [(geometry.dx, self.r_v), (geometry.dy, self.r_v), (hx, 1.0), (hy, 1.0),
+                                               (dist, self.r_v)])
+        return obs
 
     def global_state(self, state: VicsekState) -> torch.Tensor:
         b = state.pos.shape[0]

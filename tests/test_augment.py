@@ -134,6 +134,21 @@ def test_sgf_augment_writes_provenance_and_checks(monkeypatch, capsys, demo_file
     assert read_meta(tmp_path / "d8.parquet").augmented["exact"] is False
 
 
+def test_a_recorded_file_keeps_its_block_and_drops_untransformable_columns(monkeypatch, capsys, tmp_path):
+    task = small("rendezvous")
+    d = demos_of(task, episodes=2)
+    rec = {"rate_hz": 20.0, "scale": 0.02}
+    d = dataclasses.replace(d, meta=dataclasses.replace(d.meta, recorded=rec),
+                            extra={"command": torch.zeros(len(d), task.n_agents, 2)})
+    write_demos(tmp_path / "rec.parquet", d)
+    code, _, err = run_cli(monkeypatch, capsys, "augment", "--in", str(tmp_path / "rec.parquet"),
+                           "--out", str(tmp_path / "aug.parquet"))
+    assert code == 0 and "extra columns command" in err
+    aug = read_demos(tmp_path / "aug.parquet", task, augmented=True)
+    assert aug.meta.recorded == rec and not aug.extra and len(aug) == 8 * len(d)
+    assert torch.equal(aug.obs[aug.g == 3], task.layouts.obs.transform(d.obs, dihedral(4), 3))
+
+
 def _bad_inputs(tmp_path: Path, src: Path, aug: Path) -> dict[str, tuple[list[str], str]]:
     text = tmp_path / "notes.parquet"
     text.write_text("not parquet\n")

@@ -54,7 +54,9 @@ class Demos:
     def rows(self, index: torch.Tensor | slice) -> Demos:
         """A subset of the rows (metadata unchanged: it describes the file)."""
         def pick(x: Any) -> Any:
-            return x[index] if isinstance(x, torch.Tensor) else x
+            if x is None or isinstance(x, torch.Tensor) or isinstance(index, slice):
+                return x if x is None else x[index]
+            return [x[i] for i in torch.arange(len(x))[index].tolist()]  # a non-numeric extra column
 
         changes = {f.name: pick(getattr(self, f.name)) for f in dataclasses.fields(self)
                    if f.name not in ("meta", "extra")}

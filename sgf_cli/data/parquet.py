@@ -260,17 +260,17 @@ def _stop_row(pf: pq.ParquetFile, meta: DemoMeta, transitions: int | None, episo
 
 
 def _read_prefix(pf: pq.ParquetFile, stop: int, path: str | Path) -> pa.Table:
-    groups, rows = [], 0
-    for i in range(pf.num_row_groups):
-        if rows >= stop:
-            break
-        groups.append(i)
-        rows += pf.metadata.row_group(i).num_rows
+    """Rows [0, stop), decoding no further than needed (a few rows of a big file cost a few pages)."""
+    batches, rows = [], 0
     try:
-        table = pf.read_row_groups(groups, use_threads=True)
+        for batch in pf.iter_batches(batch_size=max(stop, 1), use_threads=True):
+            batches.append(batch.slice(0, stop - rows))
+            rows += batches[-1].num_rows
+            if rows >= stop:
+                break
     except (pa.ArrowException, OSError) as e:
         raise SgfError(f"demos: {path} is corrupt ({_first_line(e)})") from None
-    return table.slice(0, stop)
+    return pa.Table.from_batches(batches, schema=pf.schema_arrow)
 
 
 def _column_numpy(col: pa.ChunkedArray) -> np.ndarray:
@@ -304,11 +304,11 @@ def _to_demos(table: pa.Table, meta: DemoMeta) -> Demos:
             continue
         if name in sh:
             x = x.reshape(len(x), *sh[name])
-        cols[name] = _tensor(x) if x.dtype != object else x
+        cols[name] = _tensor(x) if x.dtype != object else x.tolist()  # non-numeric: a list
     for name in FLOAT_COLUMNS:
         if name in cols and name in sh:
             _check_finite(name, cols[name])
-    known = set(REQUIRED) | set(OPTIONAL)
+    known = set(REQUIRED) | (set(OPTIONAL) if meta.with_obs else set())
     demos = Demos(meta=meta, **{k: v for k, v in cols.items() if k in known},
                   extra={k: v for k, v in cols.items() if k not in known})
     g = demos.g

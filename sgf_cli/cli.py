@@ -31,10 +31,18 @@ AgentsOpt = Annotated[int | None, typer.Option("--n-agents", help="Number of age
 
 
 def _params(path: Path | None) -> Path | None:
-    if path is not None:
-        return path
-    default = Path("params.yaml")
-    return default if default.is_file() else None
+    """The params file to read, checked whole (every section, key and type) before any work."""
+    if path is None:
+        path = Path("params.yaml") if Path("params.yaml").is_file() else None
+    if path is not None and str(path) not in _VALIDATED:
+        from sgf_cli.config import validate_file
+
+        validate_file(path)
+        _VALIDATED.add(str(path))
+    return path
+
+
+_VALIDATED: set[str] = set()
 
 
 def _task_cfg(params: Path | None, sets: list[str] | None, task: str | None, n_agents: int | None):
@@ -140,6 +148,184 @@ def augment(
     stage.run(cfg, in_, out, expect)
 
 
+# --- export and deploy to robots, the stand-in fleet, recording demos on robots (issue 6) ---------
+
+FleetUrlOpt = Annotated[str | None, typer.Option("--url", help="rosbridge WebSocket URL, e.g. ws://192.168.1.10:9090 "
+                                                 "(deploy.url).")]
+BackendOpt = Annotated[str | None, typer.Option(
+    "--backend", help="rosbridge (roslibpy to a rosbridge_server or sgf standin) | sim (an in-process simulated "
+    "fleet on virtual time) (deploy.backend).")]
+RobotsOpt = Annotated[int | None, typer.Option(
+    "--robots", help="N alone: N Limos on /limoK/cmd_vel and /vrpn_client_node/limoK/pose, K = 1..N (for "
+    "pursuit the last is the prey); 0: the task's agents, +1 prey for pursuit (deploy.robots).")]
+FleetCfgOpt = Annotated[str | None, typer.Option(
+    "--config", help="Fleet YAML (robots, topics, drives, roles, arena, scale, limits, rate), or 'limo5' for the "
+    "packaged sample (deploy.config).")]
+FaultOpt = Annotated[list[str] | None, typer.Option(
+    "--fault", help="Inject a fault, KIND[:ROBOT][@START[-END]] with KIND freeze | drop | nan | yaw-flip | jump | "
+    "socket-loss, times in s since the first command (repeatable).")]
+
+
+def _deploy_cfg(params, set_, **flags):
+    from sgf_cli.config import DeployConfig, load
+
+    return load(DeployConfig, "deploy", _params(params), set_, **flags)
+
+
+@app.command()
+def export(
+    policy: Annotated[str, typer.Option(help="A trained policy: a folder with policy.pt, or the file.")] = (
+        "data/expert"),
+    out: Annotated[Path, typer.Option(help="Folder to write policy.onnx and policy.json.")] = Path("data/export"),
+    pairs: Annotated[int | None, typer.Option(help="Recorded input/output pairs deploy re-checks "
+                                              "(export.pairs).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seeds the states the pairs are recorded on (export.seed).")] = None,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """policy.pt -> policy.onnx (embedded weights, dynamic batch and agent axes, raw observations in, mean
+    actions out) + policy.json (layouts, normalisation, action box, dynamics, roles, arena, sha256 of both
+    files, task, recorded input/output pairs), checked with onnxruntime before writing."""
+    from sgf_cli.config import ExportConfig, load
+    from stages import export as stage
+
+    cfg = load(ExportConfig, "export", _params(params), set_, pairs=pairs, seed=seed)
+    stage.run(cfg, policy, out)
+
+
+deploy_app = typer.Typer(help="Run a policy on a fleet (`sgf deploy`), or check the fleet first (`sgf deploy "
+                         "check`).", invoke_without_command=True)
+app.add_typer(deploy_app, name="deploy")
+
+
+@deploy_app.callback()
+def deploy(
+    ctx: typer.Context,
+    policy: Annotated[str, typer.Option(help="An exported policy folder (policy.onnx + policy.json from sgf "
+                                        "export), 'scripted' (the task's law, to bring a fleet up before any "
+                                        "training) or 'random'.")] = "scripted",
+    out: Annotated[Path, typer.Option(help="Folder for run.parquet (poses, observations, actions, commands, "
+                                      "timing) and metrics.json (cumulative distance).")] = Path("data/deploy"),
+    backend: BackendOpt = None,
+    url: FleetUrlOpt = None,
+    robots: RobotsOpt = None,
+    config: FleetCfgOpt = None,
+    duration: Annotated[float | None, typer.Option(help="Seconds to run the loop (deploy.duration).")] = None,
+    rate: Annotated[float | None, typer.Option(help="Command rate, Hz; a multiple of 1/dt (deploy.rate; 0: the "
+                                               "fleet config's).")] = None,
+    arm: Annotated[bool | None, typer.Option(
+        "--arm/--no-arm", help="Allow non-zero commands to a non-loopback URL; without it a run there is a dry run "
+        "that publishes zeros (deploy.arm).")] = None,
+    heading_test: Annotated[bool | None, typer.Option(
+        "--heading-test/--no-heading-test", help="Preflight: nudge each robot forward a few cm and refuse to start "
+        "if it moves against its reported yaw (deploy.heading_test).")] = None,
+    seed: Annotated[int | None, typer.Option(
+        help="Sim backend start poses and noise; random policy (deploy.seed).")] = None,
+    fault: FaultOpt = None,
+    task: TaskOpt = None,
+    n_agents: AgentsOpt = None,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Deploy: poses -> sim-frame state -> observe -> ONNX policy -> point-mass integrator -> safety filter
+    (speed and turn-rate clamps, geofence, separation, stale-pose watchdog, e-stop) -> kinematic map ->
+    geometry_msgs/Twist per robot at a fixed rate. Preflight first (recorded pairs, fresh poses inside the
+    arena, heading test); zero commands to every robot on every exit. Exit 2 when a fault stopped the run."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from stages import deploy as stage
+
+    cfg = _deploy_cfg(params, set_, backend=backend, url=url, robots=robots, config=config, duration=duration,
+                      rate=rate, arm=arm, heading_test=heading_test, seed=seed)
+    stage.run(_task_cfg(params, set_, task, n_agents), cfg, policy, out, fault)
+
+
+@deploy_app.command("check")
+def deploy_check(
+    backend: BackendOpt = None,
+    url: FleetUrlOpt = None,
+    robots: RobotsOpt = None,
+    config: FleetCfgOpt = None,
+    listen: Annotated[float, typer.Option(help="Seconds to listen to the pose streams.")] = 2.0,
+    arm: Annotated[bool | None, typer.Option(
+        "--arm/--no-arm", help="Also nudge each robot forward, one at a time: heading (a yaw flipped by pi), "
+        "crossed topics, command-to-pose latency.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Also write the report as JSON here.")] = None,
+    task: TaskOpt = None,
+    n_agents: AgentsOpt = None,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Preflight a fleet: pose topics live and their rates, pose age and jitter, poses plausible (finite,
+    planar, inside the arena, no jumps), topics known to rosapi, and with --arm each robot's heading and
+    command-to-pose latency. Exit 2 naming every problem."""
+    from stages import deploy as stage
+
+    cfg = _deploy_cfg(params, set_, backend=backend, url=url, robots=robots, config=config, arm=arm)
+    stage.run_check(_task_cfg(params, set_, task, n_agents), cfg, listen, out)
+
+
+@app.command()
+def standin(
+    robots: Annotated[int, typer.Option(help="N Limos on the default topics (0: the task's agents, +1 prey for "
+                                        "pursuit).")] = 0,
+    config: Annotated[str, typer.Option(help="Fleet YAML or 'limo5' instead of --robots.")] = "",
+    host: Annotated[str, typer.Option(help="Address to bind.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="Port; 0 picks a free one. The bound port is printed alone on the "
+                                      "first line of stdout.")] = 9090,
+    seed: Annotated[int, typer.Option(help="Start poses and noise.")] = 0,
+    mocap_rate: Annotated[float, typer.Option(help="Pose messages per robot per second.")] = 50.0,
+    noise: Annotated[float, typer.Option(help="Mocap position noise (std), m.")] = 0.001,
+    pose_latency: Annotated[float, typer.Option(help="Mocap latency, s.")] = 0.01,
+    cmd_latency: Annotated[float, typer.Option(help="Latency from a command's arrival to the wheels, s.")] = 0.02,
+    drive: Annotated[str | None, typer.Option(
+        help="differential | mecanum for every robot (default: the config's).")] = None,
+    fault: FaultOpt = None,
+    log: Annotated[Path | None, typer.Option(help="Write the ground truth (commands received, collisions, arena "
+                                             "exits, true trajectory) here as JSON on exit.")] = None,
+    duration: Annotated[float, typer.Option(help="Stop after this many seconds (0: run until SIGTERM/Ctrl-C).")] = 0.0,
+    task: TaskOpt = None,
+    n_agents: AgentsOpt = None,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """A stand-in fleet: a rosbridge v2 server (advertise, publish, subscribe, unsubscribe, two rosapi
+    services) simulating Limo bases (differential or mecanum, last command latched, 1 m/s saturation) and
+    PoseStamped mocap streams with noise and latency; for pursuit the prey runs the task's evader rule.
+    Faults on request; the ground truth goes to --log on exit (SIGTERM-safe)."""
+    from sgf_cli.deploy.simulator import SimParams
+    from stages import standin as stage
+
+    sim = SimParams(noise_pos=noise, pose_latency=pose_latency, cmd_latency=cmd_latency)
+    stage.run(_task_cfg(params, set_, task, n_agents), robots, config, host, port, seed, mocap_rate, fault, log,
+              duration, drive, sim)
+
+
+@app.command()
+def record(
+    out: Annotated[Path, typer.Option(help="Demo file to write (Parquet, DESIGN §5).")] = Path(
+        "data/recorded.parquet"),
+    duration: Annotated[float, typer.Option(help="Seconds to record (Ctrl-C or SIGTERM stops early and still "
+                                            "writes).")] = 30.0,
+    smooth: Annotated[float, typer.Option(help="Gaussian time constant smoothing the mocap stream, s (0: none).")] = (
+        0.05),
+    url: FleetUrlOpt = None,
+    robots: RobotsOpt = None,
+    config: FleetCfgOpt = None,
+    task: TaskOpt = None,
+    n_agents: AgentsOpt = None,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Record a run on robots (poses, and the commands someone else sends on the same topics, e.g. a human
+    teleoperating) as demonstrations: states from the poses in the sim frame, actions recovered by inverting
+    the task's point-mass dynamics, the commands kept as an extra column; metadata marks it as recorded."""
+    from stages import record as stage
+
+    cfg = _deploy_cfg(params, set_, backend="rosbridge", url=url, robots=robots, config=config)
+    stage.run(_task_cfg(params, set_, task, n_agents), cfg, duration, out, smooth)
+
+
 # --- the grid: one cell, a sweep of them, the report (issue 5) -------------------------------------
 
 
@@ -159,12 +345,9 @@ def cell(
     """One grid cell: train on its team's demos (augmented for normal/sad) with the train section's budget,
     evaluate with the evaluate section's, write ROOT/cells/ID/{model,eval,metrics.json} (metrics.json last).
     dvc.yaml's grid stages run this; `sgf sweep` runs the same code."""
-    from sgf_cli.config import validate_file
     from stages import cell as stage
 
     p = _params(params)
-    if p is not None:
-        validate_file(p)
     c = stage.make_cell(root, task, n_agents, demos, algo, variant, seed)
     m = stage.run_cell(stage.cell_job(c, p, set_))
     typer.echo(f"cell {c.id}: return {m['return_mean']:.2f} ± {m['return_std']:.2f}, normalised score "
@@ -192,12 +375,10 @@ def sweep(
     """Run the grid's teams (expert, demos, augmented demos) and cells in parallel, writing exactly what
     dvc.yaml's grid stages write. A failing job is reported with its error and the others go on; a rerun
     skips complete cells and redoes half-written or stale ones. Exits 1 if any job failed."""
-    from sgf_cli.config import SweepConfig, load, validate_file
+    from sgf_cli.config import SweepConfig, load
     from stages import sweep as stage
 
     p = _params(params)
-    if p is not None:
-        validate_file(p)
     sets = [*(set_ or []), *(["paper.extent=[full]"] if paper else [])]
     cfg = load(SweepConfig, "sweep", p, sets, backend=backend, address=address, jobs=jobs, threads=threads)
     result = stage.run(p, sets, cfg, match=(lambda i: match in i) if match else None, force=force,
@@ -220,12 +401,10 @@ def report(
     """The paper's results from the grid's metrics: return against demos (main figure, PNG), the SAD
     ablation, the agent-count and real-robot tables, as Markdown. Each cell: our mean ± std over seeds, the
     paper's value, whether the paper's direction holds, Welch's p. Missing cells show as missing."""
-    from sgf_cli.config import ReportConfig, load, validate_file
+    from sgf_cli.config import ReportConfig, load
     from stages import report as stage
 
     p = _params(params)
-    if p is not None:
-        validate_file(p)
     cfg = load(ReportConfig, "report", p, set_, paper=paper_csv)
     default = [d for d in (Path("data/grid"), Path("data/paper"), Path("data/deploy")) if d.exists()]
     stage.run(cfg, inputs or default or [Path("data/grid")], out)

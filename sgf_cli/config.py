@@ -93,18 +93,24 @@ class EvaluateConfig:
 @dataclass(frozen=True)
 class ExportConfig:
     pairs: int = 8  # recorded input/output pairs deploy re-checks
+    seed: int = 0  # seeds the states the pairs are recorded on
+    atol: float = 1e-4  # how far onnxruntime may differ from torch on the pairs
+    opset: int = 17
 
 
 @dataclass(frozen=True)
 class DeployConfig:
-    backend: str = "sim"  # rosbridge | sim
+    backend: str = "rosbridge"  # rosbridge | sim (in-process simulated fleet, virtual time)
     url: str = "ws://127.0.0.1:9090"
-    robots: int = 5
-    config: str = ""  # a fleet YAML; empty: --robots N Limos on the default topics
+    robots: int = 0  # 0: the task's agents (+1 evader for pursuit); N alone: N Limos on the default topics
+    config: str = ""  # a fleet YAML (or 'limo5', the packaged sample); empty: --robots N Limos
     duration: float = 30.0
-    rate: float = 20.0
-    arm: bool = False
-    seed: int = 0
+    rate: float = 0.0  # Hz; 0: the fleet config's rate (20 Hz for the default Limos)
+    arm: bool = False  # non-zero commands to a non-loopback URL need it (else a dry run publishing zeros)
+    heading_test: bool = True  # preflight nudge of every robot (armed or loopback only)
+    pose_wait: float = 3.0  # s to wait for every robot's first pose
+    connect_timeout: float = 5.0
+    seed: int = 0  # the sim backend's start poses and noise; the random policy
 
 
 ALGOS = ("ma-gail", "ma-airl")

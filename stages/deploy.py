@@ -1,0 +1,290 @@
+"""`sgf deploy` and `sgf deploy check`: an exported (or scripted) policy on a fleet, and the fleet's preflight.
+
+Reads the policy export and the fleet config, picks the backend, runs the control loop, and writes the
+run log (Parquet) and metrics.json into --out once the loop has started (an aborted run is logged too:
+the robots moved). Whatever happens the robots get zero commands before the process exits; SIGTERM
+and Ctrl-C end the run the same way (exit 143 / 130), a fault or e-stop exits 2 with its reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import signal
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import typer
+import yaml
+
+from sgf_cli.config import DeployConfig, TaskConfig
+from sgf_cli.deploy import observe as obs_fn
+from sgf_cli.deploy.fleet import Fleet, FleetError
+from sgf_cli.deploy.fleet_config import FleetConfig, FleetConfigError, from_dict
+from sgf_cli.deploy.loop import Controller, DeployAbort, DeployOptions, FleetView, Terminated, random_policy, scripted
+from sgf_cli.deploy.protocol import is_loopback
+from sgf_cli.deploy.runner import PolicyMismatch, verify
+from sgf_cli.deploy.simulator import Fault, FleetSim, SimParams, parse_fault
+from sgf_cli.errors import SgfError
+from stages.io import atomic_dir, write_json
+
+BUILTIN = ("scripted", "random")
+
+
+# -- inputs ------------------------------------------------------------------------------------
+
+
+def read_fleet(spec: str, robots: int | None, evaders: int) -> FleetConfig:
+    """The fleet from a YAML file, a packaged sample by name ('limo5'), or `robots` Limos on the default topics."""
+    data: dict[str, Any] = {}
+    if spec:
+        path = Path(spec)
+        if not path.is_file() and not spec.endswith((".yaml", ".yml")):
+            packaged = resources.files("sgf_cli.resources") / f"{spec}.yaml"
+            if not packaged.is_file():
+                raise SgfError(f"deploy.config: no such file {spec!r} (nor a packaged fleet config of that name)")
+            text = packaged.read_text()
+        elif path.is_file():
+            text = path.read_text()
+        else:
+            raise SgfError(f"deploy.config: no such file {spec!r}")
+        try:
+            data = yaml.safe_load(text) or {}
+        except yaml.YAMLError as e:
+            raise SgfError(f"deploy.config: {spec} is not valid YAML ({str(e).splitlines()[0]})") from None
+    try:
+        return from_dict(data, robots=robots, evaders=evaders)
+    except FleetConfigError as e:
+        raise SgfError(f"fleet config {spec or '(default Limos)'}: {e}") from None
+
+
+def read_export(spec: str) -> tuple[bytes, dict]:
+    p = Path(spec)
+    folder = p.parent if p.is_file() else p
+    onnx, js = folder / "policy.onnx", folder / "policy.json"
+    if not folder.is_dir():
+        raise SgfError(f"deploy: --policy {spec!r} is neither scripted, random nor a folder with policy.onnx")
+    for f in (onnx, js):
+        if not f.is_file():
+            hint = " (run sgf export on a trained policy first)" if (folder / "policy.pt").is_file() else ""
+            raise SgfError(f"deploy: {folder} has no {f.name}{hint}")
+    try:
+        spec_d = json.loads(js.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise SgfError(f"deploy: {js} is not valid JSON ({str(e).splitlines()[0]})") from None
+    if not isinstance(spec_d, dict):
+        raise SgfError(f"deploy: {js} is not a policy sidecar")
+    return onnx.read_bytes(), spec_d
+
+
+def check_task(spec_task: dict, task_cfg: TaskConfig) -> None:
+    """The export's task must be the task config's (name, N, and every constant the config sets)."""
+    got = (spec_task.get("name"), spec_task.get("n_agents"))
+    want = (task_cfg.name, task_cfg.n_agents)
+    if got != want:
+        raise SgfError(f"deploy: policy.json is for {got[0]} with {got[1]} agents, the task config says {want[0]} "
+                       f"with {want[1]} (set --task/--n-agents or the task section of params.yaml)")
+    for key, value in task_cfg.params.items():
+        if spec_task.get(key) != value:
+            raise SgfError(f"deploy: policy.json has task.{key} = {spec_task.get(key)!r}, the task config "
+                           f"{value!r}")
+
+
+def policy_for(policy: str, task_cfg: TaskConfig, seed: int) -> tuple[Any, dict, dict]:
+    """(decide, task params with name, description) for --policy."""
+    if policy in BUILTIN:
+        from sgf_cli.config import make_task
+
+        task = make_task(task_cfg)
+        params = {"name": task.name, **task.params()}
+        try:
+            obs_fn.check_task(params)
+        except obs_fn.TaskSpecError as e:
+            raise SgfError(f"deploy: {e}") from None
+        decide = scripted(params) if policy == "scripted" else random_policy(params, seed)
+        return decide, params, {"policy": policy, "algo": None, "variant": None}
+    onnx, spec = read_export(policy)
+    try:
+        runner = verify(onnx, spec)
+    except (PolicyMismatch, KeyError, TypeError, ValueError) as e:
+        msg = str(e) if isinstance(e, PolicyMismatch) else f"policy.json: malformed ({type(e).__name__}: {e})"
+        raise SgfError(f"deploy: {msg}") from None
+    check_task(spec["task"], task_cfg)
+    meta = spec.get("source", {}).get("meta", {})
+    return (lambda vec, obs: runner(obs)), dict(spec["task"]), {
+        "policy": str(policy), "algo": meta.get("algo"), "variant": meta.get("variant"),
+        "onnx_sha256": spec["onnx"]["sha256"], "source_sha256": spec.get("source", {}).get("sha256")}
+
+
+def make_backend(cfg: DeployConfig, fleet: FleetConfig, task: dict | None, faults: tuple[Fault, ...],
+                 listen_commands: bool = False, keep_history: bool = False) -> Fleet:
+    if cfg.backend == "rosbridge":
+        from sgf_cli.deploy.rosbridge import RosbridgeFleet
+
+        if faults:
+            raise SgfError("deploy: --fault injects faults into the sim backend; for rosbridge give them to "
+                           "sgf standin")
+        return RosbridgeFleet(fleet, cfg.url, listen_commands=listen_commands, keep_history=keep_history)
+    if cfg.backend == "sim":
+        from sgf_cli.deploy.fleet import SimFleet
+
+        if listen_commands:
+            raise SgfError("record: needs the rosbridge backend (it listens to what others send)")
+        try:
+            sim = FleetSim(fleet, SimParams(), faults, seed=cfg.seed, task=task)
+        except ValueError as e:
+            raise SgfError(f"deploy: {e}") from None
+        return SimFleet(fleet, sim)
+    raise SgfError(f"deploy.backend: one of rosbridge, sim; got {cfg.backend!r}")
+
+
+def faults_from(texts: list[str] | None) -> tuple[Fault, ...]:
+    try:
+        return tuple(parse_fault(t) for t in texts or [])
+    except ValueError as e:
+        raise SgfError(str(e)) from None
+
+
+def _fleet(cfg: DeployConfig, task: dict | None) -> FleetConfig:
+    ev = obs_fn.evaders(task) if task else 0
+    robots = cfg.robots if cfg.robots > 0 else None
+    if not cfg.config and robots is None:
+        robots = int(task["n_agents"]) + ev if task else 5
+    fleet = read_fleet(cfg.config, robots, ev)
+    if cfg.rate > 0:
+        fleet = dataclasses.replace(fleet, rate=cfg.rate)
+    return fleet
+
+
+def _raise_terminated(signum, frame) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # the stop sequence must not be interrupted again
+    raise Terminated()
+
+
+# -- sgf deploy --------------------------------------------------------------------------------
+
+
+def run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: str | Path, faults: list[str] | None = None
+        ) -> dict:
+    if not cfg.duration > 0:
+        raise SgfError(f"deploy.duration: must be positive, got {cfg.duration}")
+    decide, task, info = policy_for(policy, task_cfg, cfg.seed)
+    fleet = _fleet(cfg, task)
+    backend = make_backend(cfg, fleet, task, faults_from(faults))
+    armed = cfg.backend == "sim" or is_loopback(cfg.url) or cfg.arm
+    if not armed:
+        typer.echo(f"dry run: not armed, publishing zero commands to {cfg.url} (add --arm to move the robots)",
+                   err=True)
+    opts = DeployOptions(duration=cfg.duration, armed=armed, heading_test=cfg.heading_test, pose_wait=cfg.pose_wait)
+    try:
+        ctl = Controller(task, fleet, backend, decide, opts, policy_name=info["policy"])
+    except DeployAbort as e:
+        raise SgfError(f"deploy: {e}") from None
+    ctl.on_start = lambda: typer.echo(f"deploy: preflight passed; running {info['policy']} on "
+                                      f"{len(fleet.robots)} robots for {cfg.duration:g} s", err=True)
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        try:
+            backend.connect(cfg.connect_timeout)
+        except FleetError as e:
+            raise SgfError(f"deploy: {e}") from None
+        result = ctl.execute()
+    except Terminated:
+        backend.stop(1.0)
+        backend.close()
+        raise SystemExit(143) from None
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        backend.close()
+        metrics = {**ctl.metrics(result), **info, "n_robots": len(fleet.robots), "n_agents": len(fleet.agents),
+                   "backend": cfg.backend, "url": cfg.url if cfg.backend == "rosbridge" else None}
+        out = Path(out)
+        if len(result.log):
+            meta = {"task": task, "fleet": fleet.to_dict(), "policy": info, "preflight": result.preflight}
+            table = result.log.table(meta)
+            import pyarrow.parquet as pq
+
+            with atomic_dir(out) as tmp:
+                pq.write_table(table, tmp / "run.parquet")
+                write_json(tmp / "metrics.json", metrics)
+            _summary(metrics, out)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if result.interrupted:
+        raise SystemExit(143 if result.interrupted == "SIGTERM" else 130)
+    if not result.completed:
+        where = f" after {metrics.get('duration_s', 0):.1f} s" if len(result.log) else " before moving"
+        raise SgfError(f"deploy: stopped{where}: {result.reason}")
+    return metrics
+
+
+def _summary(m: dict, out: Path) -> None:
+    line = (f"deploy: {m['task']} with {m['n_robots']} robots, {m['policy']}, {m.get('duration_s', 0):.1f} s at "
+            f"{m['rate_hz']:g} Hz: cumulative distance {m.get('cumulative_distance', float('nan')):.1f} m*s "
+            f"(spread {m.get('spread_start_m', float('nan')):.2f} -> {m.get('spread_end_m', float('nan')):.2f} m)")
+    if "tick_ms" in m:
+        line += f"; tick {m['tick_ms']['mean']:.2f} ms mean, {m['tick_ms']['p99']:.2f} ms p99"
+    typer.echo(line)
+    for e in m.get("events", []):
+        typer.echo(f"  t={e['t']:.2f} s {e['kind']} {e['robot']}: {e['reason']}", err=True)
+    typer.echo(f"wrote {out}/run.parquet and {out}/metrics.json")
+
+
+# -- sgf deploy check --------------------------------------------------------------------------
+
+
+def run_check(task_cfg: TaskConfig, cfg: DeployConfig, listen: float, out: str | Path | None = None) -> dict:
+    from sgf_cli.deploy.check import check_fleet
+
+    if not listen > 0:
+        raise SgfError(f"deploy check: --listen must be positive, got {listen}")
+    fleet = _fleet(cfg, {"name": task_cfg.name, "n_agents": task_cfg.n_agents})
+    backend = make_backend(cfg, fleet, None, ())
+    arm = cfg.arm or cfg.backend == "sim"
+    if cfg.arm and cfg.backend == "rosbridge" and not is_loopback(cfg.url):
+        typer.echo(f"armed: nudging each robot forward {100 * 0.08 * 0.5:.0f} cm, one at a time", err=True)
+    view = FleetView(fleet, backend, fleet.scale_for(50.0), DeployOptions())
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    report: dict[str, Any] = {}
+    try:
+        try:
+            backend.connect(cfg.connect_timeout)
+        except FleetError as e:
+            raise SgfError(f"deploy check: {e}") from None
+        report = check_fleet(view, listen, arm=arm)
+    except Terminated:
+        raise SystemExit(143) from None
+    finally:
+        backend.stop(1.0)
+        backend.close()
+        signal.signal(signal.SIGTERM, previous)
+    _print_check(report, cfg)
+    if out is not None:
+        write_json(out, report)
+    if not report["ok"]:
+        raise SgfError("deploy check: " + "; ".join(f"{r['robot']}: {', '.join(r['problems'])}"
+                                                    for r in report["robots"] if r["problems"]))
+    return report
+
+
+def _print_check(rep: dict, cfg: DeployConfig) -> None:
+    where = cfg.url if cfg.backend == "rosbridge" else "the sim backend"
+    known = "listed by rosapi" if rep["topics_known"] else "not listable (no rosapi)"
+    typer.echo(f"deploy check on {where}: listened {rep['listened_s']} s; topics {known}")
+    typer.echo(f"{'robot':<10} {'rate Hz':>8} {'age ms':>7} {'jitter mm':>9} {'x':>7} {'y':>7} {'yaw':>6} "
+               f"{'heading':>8} {'latency':>8}  problems")
+    for r in rep["robots"]:
+        h = r.get("heading") or {}
+        err = h.get("heading_error_deg")
+        lat = h.get("latency_s")
+        f = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
+        typer.echo(f"{r['robot']:<10} {r['pose_rate_hz']:>8.1f} {f(r['pose_age_ms'], '7.1f'):>7} "
+                   f"{f(r['position_jitter_mm'], '9.2f'):>9} {f(r['x'], '7.2f'):>7} {f(r['y'], '7.2f'):>7} "
+                   f"{f(r['yaw_deg'], '6.0f'):>6} {f(err, '7.1f'):>8} {f(lat, '7.3f'):>8}  "
+                   f"{'; '.join(r['problems']) or 'ok'}")
+    if not rep["heading_tested"]:
+        typer.echo("heading and latency: not tested (needs --arm, and no problems above)", err=True)
+    elif rep["command_to_pose_latency_s"] is not None:
+        typer.echo(f"command-to-pose latency (median): {1000 * rep['command_to_pose_latency_s']:.0f} ms")

@@ -75,15 +75,23 @@ def bench_envs(
     tasks: Annotated[str, typer.Option(help="Comma-separated tasks.")] = "rendezvous,pursuit,vicsek",
     agents: Annotated[str, typer.Option(help="Comma-separated agent counts.")] = "5,10,20",
     batches: Annotated[str, typer.Option(help="Comma-separated batch sizes B.")] = "1,64,1024",
-    seconds: Annotated[float, typer.Option(help="Time budget per measurement.")] = 1.0,
+    seconds: Annotated[float, typer.Option(help="Time budget per measurement (best of 3 equal rounds).")] = 1.0,
     out: Annotated[Path | None, typer.Option(help="Also write the table as CSV here.")] = None,
+    threads: Annotated[int | None, typer.Option(help="torch intra-op threads (default: torch's own choice).")] = None,
+    keep_memory: Annotated[bool, typer.Option(help="Let glibc keep freed memory (no page faults per tensor).")] = True,
 ) -> None:
     """Agent-steps per second of the batched simulators, with and without a 2x64 MLP policy, beside a
     one-world-at-a-time numpy version of the same dynamics."""
     from stages import bench as stage
 
-    stage.run_envs([t for t in tasks.split(",") if t], [int(x) for x in agents.split(",")],
-                   [int(x) for x in batches.split(",")], seconds, out)
+    def ints(name: str, text: str) -> list[int]:
+        try:
+            return [int(x) for x in text.split(",") if x]
+        except ValueError:
+            raise SgfError(f"{name}: expected comma-separated integers, got {text!r}") from None
+
+    stage.run_envs([t for t in tasks.split(",") if t], ints("agents", agents), ints("batches", batches), seconds, out,
+                   threads=threads, keep_memory=keep_memory)
 
 
 # --- later stages register below (one command each) --------------------------------------------

@@ -1,6 +1,149 @@
-# Every stage's parameters, one section per stage (DESIGN §7). Any key can be overridden on the
-# command line with --set section.key=value, and most have their own flag (see `sgf COMMAND --help`).
+# Every stage's parameters, one section per stage (DESIGN §7), read by every `sgf` command (--params FILE)
+# and by dvc.yaml. Any key can be overridden with --set section.key=value (or `dvc exp run -S
+# section.key=value`), and most have their own flag (see `sgf COMMAND --help`). An unknown key or a value of
+# the wrong type stops any command before it starts, naming the key. Every key is listed: DVC reruns a stage
+# when a key it depends on changes here.
+
+# The task every stage shares (the grid's cells set name and n_agents themselves).
 task:
   name: rendezvous
   n_agents: 5
-  params: {}
+  params: {}                          # any task constant, e.g. {max_steps: 100}
+
+# sgf train-expert: MAPPO on the true reward (or the task's scripted rule).
+train_expert:
+  expert: auto                        # auto (vicsek: scripted, else mappo) | mappo | scripted (the task's rule or law)
+  iterations: 150
+  num_envs: 64
+  rollout_steps: 100
+  epochs: 5
+  minibatches: 4
+  lr: 0.0003
+  critic_lr: 0.001
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip: 0.2
+  value_clip: 0.2
+  entropy_coef: 0.0
+  max_grad_norm: 0.5
+  hidden: 64                          # actor: `layers` tanh layers of this width
+  layers: 2
+  critic_hidden: 128
+  log_std_init: -0.5
+  seed: 0
+  checkpoint_every: 10                # iterations between checkpoints (and always at the end)
+  eval_episodes: 100
+  eval_seed: 12345
+
+# sgf collect: the expert's demonstrations (whole episodes) to Parquet.
+collect:
+  expert: data/expert                 # a checkpoint folder or file, or 'scripted' | 'random'
+  episodes: 100
+  seed: 1
+  deterministic: true
+  with_obs: false                     # also store obs/next_obs (derivable from the states by observe)
+  num_envs: 256                       # worlds stepped together (as sgf rollout batches them, so seeds agree)
+
+# sgf augment: SGDA, every demo under every element of the group.
+augment:
+  group: D4
+  approximate: false                  # accept a group that is not an exact symmetry of the task
+  check: 0                            # replay this many random augmented rows through the simulator
+  seed: 0                             # which rows --check replays
+
+# sgf train: MA-GAIL / MA-AIRL with a MAPPO generator. The grid's cells take algo, sgda, sad, n_demos
+# and seed from the cell and everything else (the per-cell budget) from here.
+train:
+  algo: ma-airl                       # ma-gail | ma-airl
+  sgda: true                          # learn from the augmented demos file (SGDA); false: the original file
+  sad: true                           # symmetry-aware discriminator loss L + L_S
+  n_demos: 100                        # M: joint transitions (or episodes, see demo_unit) taken from the file's start
+  demo_unit: transitions              # transitions | episodes
+  iterations: 100                     # adversarial rounds (one rollout, disc_steps discriminator steps, one MAPPO update)
+  num_envs: 32
+  rollout_steps: 100
+  epochs: 5
+  minibatches: 4
+  lr: 0.0003
+  entropy_coef: 0.0
+  hidden: 64
+  disc_steps: 8
+  disc_batch: 512
+  disc_lr: 0.001
+  disc_hidden: 64
+  shared_disc: false                  # one discriminator network for all agents instead of D_1..D_N
+  disc_input: obs                     # obs: agent i's (o, a, o') | state: the global state
+  gail_reward: logit                  # logit: log D - log(1-D) | neg_log: -log(1-D)
+  state_only: false                   # AIRL: reward g(o) instead of g(o, a)
+  checkpoint_every: 10
+  seed: 0
+
+# sgf evaluate: true return of the learned policy, beside the expert and a random policy.
+evaluate:
+  episodes: 100
+  seed: 12345
+  expert: ""                          # the expert to compare with; empty: the one that made the demos
+  recovery_episodes: 8                # held-out episodes per policy for the reward-recovery correlations
+
+# sgf export: policy.onnx + policy.json for the robot side.
+export:
+  pairs: 8                            # recorded input/output pairs deploy re-checks
+  seed: 0                             # seeds the states the pairs are recorded on
+  atol: 0.0001                        # how far onnxruntime may differ from torch on the pairs
+  opset: 17
+
+# sgf deploy: the control loop on a fleet. dvc.yaml's deploy stage runs the in-process sim fleet
+# (backend sim); for robots or the stand-in: --backend rosbridge --url ws://HOST:9090.
+deploy:
+  backend: sim                        # rosbridge (robots, sgf standin) | sim (in-process simulated fleet)
+  url: "ws://127.0.0.1:9090"
+  robots: 0                           # 0: the task's agents (+1 evader for pursuit); N alone: N Limos on the default topics
+  config: ""                          # a fleet YAML (or 'limo5', the packaged sample); empty: --robots N Limos
+  duration: 30.0
+  rate: 0.0                           # Hz; 0: the fleet config's rate (20 Hz for the default Limos)
+  arm: false                          # non-zero commands to a non-loopback URL need it (else a dry run publishing zeros)
+  heading_test: true                  # preflight nudge of every robot (armed or loopback only)
+  pose_wait: 3.0                      # s to wait for every robot's first pose
+  connect_timeout: 5.0
+  seed: 0                             # the sim backend's start poses and noise; the random policy
+
+# The small default grid (dvc.yaml stages grid_*, outputs under data/grid): every combination of
+# these lists is a cell (task, N, M, algo, variant, seed); variant none = MA-GAIL/MA-AIRL, normal =
+# SGDA only, sad = SGDA + SAD (the paper's S- methods). Each task x agents gets an expert and demos.
+grid:
+  tasks: [rendezvous]
+  agents: [5]
+  demos: [100]                        # M, joint transitions (train.demo_unit)
+  algos: [ma-gail, ma-airl]
+  variants: [none, normal, sad]
+  seeds: [0, 1]
+
+# The paper's full grid (dvc.yaml stages paper_*, outputs under data/paper): the main figure and the
+# SAD ablation at N = main_agents over each task's demos, the agent-count table at count_agents over
+# count_demos. Off while extent is []; the switch: dvc exp run -S 'paper.extent=[full]' (or sgf sweep --paper).
+paper:
+  extent: []
+  seeds: [0, 1, 2, 3, 4]
+  algos: [ma-gail, ma-airl]
+  agents: [5, 10, 15, 20]             # teams: every task x these N
+  main_agents: [10]                   # main figure + ablation
+  main_variants: [none, normal, sad]
+  rendezvous_demos: [100, 300, 500, 700]
+  pursuit_demos: [500, 1000, 1500, 2000]
+  vicsek_demos: [100, 300, 500, 700]
+  count_agents: [5, 15, 20]           # agent-count table (+ N = 10 above)
+  count_variants: [none, sad]
+  rendezvous_count_demos: [300]
+  pursuit_count_demos: [1000]
+  vicsek_count_demos: [300]
+
+# sgf report: the paper's tables and main figure from the grid's metrics.
+report:
+  paper: ""                           # the published numbers (CSV); empty: the copy packaged with sgf
+
+# sgf sweep: the grid's cells in parallel (a local process pool, or Ray).
+sweep:
+  backend: local                      # local (a process pool) | ray
+  jobs: 0                             # cells at once; 0: the machine's cores (local) or the cluster's CPUs (ray)
+  address: ""                         # ray: an existing cluster (e.g. ray://host:10001 or host:6379); empty: a local Ray
+  threads: 0                          # torch threads per cell; 0: cores / jobs

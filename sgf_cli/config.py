@@ -186,7 +186,6 @@ class PaperConfig:
 @dataclass(frozen=True)
 class ReportConfig:
     paper: str = ""  # the published numbers (CSV); empty: the copy packaged with sgf
-    digits: int = 1
 
 
 @dataclass(frozen=True)
@@ -275,6 +274,10 @@ def load(cls: type[T], section: str, params_file: str | Path | None, sets: list[
     for s in set_layer:
         if s not in SECTIONS:
             raise SgfError(f"--set: unknown section {s!r}; known: {', '.join(SECTIONS)}")
+        for key in set_layer[s]:  # every --set names a real key, whichever section this command reads
+            if key not in {f.name for f in dataclasses.fields(SECTIONS[s])}:
+                raise SgfError(f"--set {s}.{key}: unknown parameter; known: "
+                               f"{', '.join(f.name for f in dataclasses.fields(SECTIONS[s]))}")
     return build(cls, section, sec, set_layer.get(section), flags)
 
 

@@ -82,7 +82,7 @@ train:
 evaluate:
   episodes: 100
   seed: 12345
-  expert: ""                          # the expert to compare with; empty: the one that made the demos
+  expert: ""                          # the expert to compare with; empty: the one recorded in the demos the model learned from
   recovery_episodes: 8                # held-out episodes per policy for the reward-recovery correlations
 
 # sgf export: policy.onnx + policy.json for the robot side.

@@ -243,61 +243,64 @@ def make_cell(root: str, task: str, n_agents: int, demos: int, algo: str, varian
 # --- running ---------------------------------------------------------------------------------------
 
 
-def team_complete(team: Team, base: Path = Path(".")) -> bool:
+# Paths are relative to the working directory, as in a DVC stage: the paths recorded in the artefacts
+# (the expert a demo file came from, the demos a policy was trained on) are then the same however it ran.
+
+
+def team_complete(team: Team) -> bool:
     """Each team stage writes its output atomically, and augment runs last."""
-    return all((base / p).exists() for p in team.outputs())
+    return all(p.exists() for p in team.outputs())
 
 
-def cell_state(job: CellJob, base: Path = Path(".")) -> str:
+def cell_state(job: CellJob) -> str:
     """'complete' (metrics.json of these configs), 'stale' (of other configs), 'partial' or 'absent'."""
-    m = base / job.cell.metrics
+    m = job.cell.metrics
     if m.is_file():
         try:
             h = json.loads(m.read_text()).get("cell", {}).get("config_hash")
         except (ValueError, AttributeError):
             return "partial"
         return "complete" if h == job.hash else "stale"
-    return "partial" if (base / job.cell.dir).exists() else "absent"
+    return "partial" if job.cell.dir.exists() else "absent"
 
 
-def run_team(job: TeamJob, base: Path = Path(".")) -> None:
+def run_team(job: TeamJob) -> None:
     """train_expert -> collect -> augment for one team, each writing atomically."""
     from stages import augment, collect, train_expert
 
     team = job.team
-    train_expert.run(job.task, job.train_expert, base / team.expert)
-    collect.run(job.task, replace(job.collect, expert=str(base / team.expert)), base / team.demos)
-    augment.run(job.augment, base / team.demos, base / team.demos_aug, job.task)
+    train_expert.run(job.task, job.train_expert, team.expert)
+    collect.run(job.task, replace(job.collect, expert=str(team.expert)), team.demos)
+    augment.run(job.augment, team.demos, team.demos_aug, job.task)
 
 
-def run_cell(job: CellJob, base: Path = Path(".")) -> dict[str, Any]:
+def run_cell(job: CellJob) -> dict[str, Any]:
     """Train on the cell's demos, evaluate, then write ROOT/cells/ID/metrics.json (the evaluation's
     metrics, the cell's identity and timings)."""
     from stages import evaluate, train
 
     cell = job.cell
-    demos = base / cell.demos_file
+    demos = cell.demos_file
     if not demos.is_file():
         raise SgfError(f"cell {cell.id}: no demos {demos} (run the team's stages first: "
                        f"train_expert, collect, augment for {cell.team.name})")
-    out = base / cell.dir
-    (out / "metrics.json").unlink(missing_ok=True)  # from here on the cell is not complete
+    cell.metrics.unlink(missing_ok=True)  # from here on the cell is not complete
     t0 = time.perf_counter()
-    train.run(job.task, job.train, demos, base / cell.model)
+    train.run(job.task, job.train, demos, cell.model)
     t1 = time.perf_counter()
-    evaluate.run(job.task, job.evaluate, base / cell.model, base / cell.eval)
+    evaluate.run(job.task, job.evaluate, cell.model, cell.eval)
     t2 = time.perf_counter()
-    metrics = json.loads((base / cell.eval / "metrics.json").read_text())
+    metrics = json.loads((cell.eval / "metrics.json").read_text())
     for k, v in cell.identity().items():
         if k in metrics and metrics[k] != v and k != "seed":
             raise SgfError(f"cell {cell.id}: the evaluation reports {k}={metrics[k]!r}, the cell is {v!r}")
     metrics.update(cell.identity())
     metrics["cell"] = {"id": cell.id, "root": cell.root, "config_hash": job.hash, "team_hash": job.team_hash,
                        "train_s": round(t1 - t0, 2), "evaluate_s": round(t2 - t1, 2), "sgf_version": __version__}
-    write_json(base / cell.metrics, metrics)
+    write_json(cell.metrics, metrics)
     return metrics
 
 
-def clear_cell(cell: Cell, base: Path = Path(".")) -> None:
+def clear_cell(cell: Cell) -> None:
     """Remove a half-written or stale cell before it is redone."""
-    shutil.rmtree(base / cell.dir, ignore_errors=True)
+    shutil.rmtree(cell.dir, ignore_errors=True)

@@ -73,18 +73,17 @@ def _logged(path: Path) -> Iterator[None]:
         yield
 
 
-def _execute(job: TeamJob | CellJob, base: Path) -> tuple[str, str]:
-    """Run one job under `base`, its output in its log; ('ok', '') or ('error', one line), never raises."""
+def _execute(job: TeamJob | CellJob) -> tuple[str, str]:
+    """Run one job in the working directory, its output in its log; ('ok', '') or ('error', one line)."""
     from stages.cell import run_cell, run_team
 
-    log = base / _log_path(job)
     try:
-        with _logged(log):
+        with _logged(_log_path(job)):
             try:
                 if isinstance(job, TeamJob):
-                    run_team(job, base)
+                    run_team(job)
                 else:
-                    run_cell(job, base)
+                    run_cell(job)
             except BaseException:
                 traceback.print_exc()
                 raise
@@ -95,51 +94,53 @@ def _execute(job: TeamJob | CellJob, base: Path) -> tuple[str, str]:
         return "error", f"{type(e).__name__}: {e}".splitlines()[0]
 
 
-def _init_worker(threads: int) -> None:
+def _init_worker(threads: int, cwd: str | None = None) -> None:
     os.environ.update(WORKER_ENV, OMP_NUM_THREADS=str(threads))
+    if cwd is not None:
+        os.chdir(cwd)
     import torch
 
     torch.set_num_threads(threads)
 
 
-def _local_job(job: TeamJob | CellJob, base: str) -> tuple[str, str]:
-    return _execute(job, Path(base))
-
-
-def _pack(base: Path, paths: list[Path]) -> bytes:
+def _pack(paths: list[Path]) -> bytes:
     buf = io.BytesIO()
-    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+    with tarfile.open(fileobj=buf, mode="w:gz", compresslevel=1) as tar:
         for p in paths:
-            if (base / p).exists():
-                tar.add(base / p, arcname=str(p))
+            if p.exists():
+                tar.add(p, arcname=str(p))
     return buf.getvalue()
 
 
-def _remote_job(job: TeamJob | CellJob, demos: bytes | None, threads: int) -> tuple[str, str, bytes]:
-    """A Ray task: run in a scratch folder, return the outputs (and the log) as a tar archive."""
-    _init_worker(threads)
+def _remote_job(job: TeamJob | CellJob, inputs: bytes | None, threads: int) -> tuple[str, str, bytes]:
+    """A Ray task: in a scratch folder holding the job's inputs at their project paths, run the job and
+    return its outputs (and its log) as a tar archive."""
+    here = os.getcwd()
     with tempfile.TemporaryDirectory(prefix="sgf-sweep-") as tmp:
-        base = Path(tmp)
-        if isinstance(job, CellJob) and demos is not None:
-            dst = base / job.cell.demos_file
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            dst.write_bytes(demos)
-        status, msg = _execute(job, base)
-        outs = list(job.team.outputs()) if isinstance(job, TeamJob) else [job.cell.dir]
-        return status, msg, _pack(base, outs + [_log_path(job)])
+        _init_worker(threads, tmp)
+        try:
+            if inputs is not None:
+                with tarfile.open(fileobj=io.BytesIO(inputs), mode="r:gz") as tar:
+                    tar.extractall(".", filter="data")
+            status, msg = _execute(job)
+            outs = list(job.team.outputs()) if isinstance(job, TeamJob) else [job.cell.dir]
+            return status, msg, _pack([*outs, _log_path(job)])
+        finally:
+            os.chdir(here)
 
 
-def _unpack(blob: bytes, base: Path) -> None:
+def _unpack(blob: bytes) -> None:
     """Put each top-level output of an archive in place atomically (a folder replaces a folder whole)."""
     from stages.io import atomic_dir, atomic_file
 
-    with tempfile.TemporaryDirectory(prefix=".sgf-unpack-", dir=base) as tmp:
+    Path("data").mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".sgf-unpack-", dir="data") as tmp:
         with tarfile.open(fileobj=io.BytesIO(blob), mode="r:gz") as tar:
-            tar.extractall(tmp, filter="data")
             names = [m.name for m in tar.getmembers()]
-        tops = {n for n in names if not any(n.startswith(o + "/") for o in names if o != n)}
-        for name in sorted(tops):
-            src, dst = Path(tmp) / name, base / name
+            tar.extractall(tmp, filter="data")
+        tops = [n for n in names if not any(n.startswith(o + "/") for o in names if o != n)]
+        for name in sorted(set(tops)):
+            src, dst = Path(tmp) / name, Path(name)
             if src.is_dir():
                 with atomic_dir(dst) as d:
                     shutil.rmtree(d)
@@ -153,20 +154,20 @@ def _unpack(blob: bytes, base: Path) -> None:
 
 
 class _Local:
-    """A process pool (spawned: torch and fork do not mix) sized to the cores."""
+    """A process pool (spawned: torch and fork do not mix) sized to the cores, in this directory."""
 
-    def __init__(self, jobs: int, threads: int, base: Path):
-        self.jobs, self.threads, self.base = jobs, threads, base
+    def __init__(self, jobs: int, threads: int):
+        self.jobs, self.threads = jobs, threads
         self._new_pool()
 
     def _new_pool(self) -> None:
         import multiprocessing
 
         self.pool = ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_init_worker, initargs=(self.threads,))
+                                        initializer=_init_worker, initargs=(self.threads, os.getcwd()))
 
     def submit(self, job: TeamJob | CellJob) -> Future:
-        return self.pool.submit(_local_job, job, str(self.base))
+        return self.pool.submit(_execute, job)
 
     def wait(self, handles: list[Future]) -> list[tuple[Future, tuple[str, str]]]:
         finished, _ = wait(handles, return_when=FIRST_COMPLETED)
@@ -186,14 +187,14 @@ class _Local:
 
 
 class _Ray:
-    """Tasks on a Ray cluster (or a local Ray); outputs come back as archives, see the module doc."""
+    """Tasks on a Ray cluster (or a local Ray); inputs and outputs travel as archives, see the module doc."""
 
-    def __init__(self, address: str, jobs: int, threads: int, base: Path):
+    def __init__(self, address: str, jobs: int, threads: int):
         try:
             import ray
         except ImportError:
             raise SgfError("sweep.backend: ray is not installed (pip install 'sgf[ray]')") from None
-        self.ray, self.base, self.threads = ray, base, threads
+        self.ray, self.threads = ray, threads
         self._own = not ray.is_initialized()
         if self._own:
             env = {"env_vars": {**WORKER_ENV, "OMP_NUM_THREADS": str(threads)}}
@@ -203,18 +204,18 @@ class _Ray:
             else:
                 ray.init(num_cpus=(jobs * threads) or None, **kwargs)
         self.fn = ray.remote(num_cpus=threads, max_retries=0)(_remote_job)
-        self._demos: dict[Path, Any] = {}
+        self._inputs: dict[Any, Any] = {}
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.jobs = jobs or max(1, cpus // threads)
 
     def submit(self, job: TeamJob | CellJob):
-        demos = None
-        if isinstance(job, CellJob):
-            path = self.base / job.cell.demos_file
-            if path not in self._demos:
-                self._demos[path] = self.ray.put(path.read_bytes())
-            demos = self._demos[path]
-        return self.fn.remote(job, demos, self.threads)
+        inputs = None
+        if isinstance(job, CellJob):  # the team's expert (evaluate compares with it) and demos, once per team
+            team = job.cell.team
+            if team not in self._inputs:
+                self._inputs[team] = self.ray.put(_pack([team.expert, team.demos, team.demos_aug]))
+            inputs = self._inputs[team]
+        return self.fn.remote(job, inputs, self.threads)
 
     def wait(self, handles: list) -> list[tuple[Any, tuple[str, str]]]:
         ready, _ = self.ray.wait(handles, num_returns=1)
@@ -222,7 +223,7 @@ class _Ray:
         for h in ready:
             try:
                 status, msg, blob = self.ray.get(h)
-                _unpack(blob, self.base)
+                _unpack(blob)
             except Exception as e:  # the task or its node died
                 status, msg = "error", f"ray: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
             out.append((h, (status, msg)))
@@ -236,23 +237,23 @@ class _Ray:
 # --- the sweep -------------------------------------------------------------------------------------
 
 
-def plan(params_file: str | Path | None, sets: list[str] | None, base: Path = Path("."),
-         match: Callable[[str], bool] | None = None, force: bool = False
-         ) -> tuple[list[TeamJob], list[CellJob], list[CellJob]]:
-    """(teams to make, cells to run, cells already complete) for the params."""
+def plan(params_file: str | Path | None, sets: list[str] | None, match: Callable[[str], bool] | None = None,
+         force: bool = False) -> tuple[list[TeamJob], list[CellJob], list[CellJob]]:
+    """(teams to make, cells to run, cells already complete) for the params, in the working directory."""
     teams, cells = expand(params_file, sets)
     cjobs = [cell_job(c, params_file, sets) for c in cells if match is None or match(c.id)]
-    todo = [j for j in cjobs if force or cell_state(j, base) != "complete"]
+    todo = [j for j in cjobs if force or cell_state(j) != "complete"]
     done = [j for j in cjobs if j not in todo]
     needed = {j.cell.team for j in todo}
-    tjobs = [team_job(t, params_file, sets) for t in teams if t in needed and not team_complete(t, base)]
+    tjobs = [team_job(t, params_file, sets) for t in teams if t in needed and not team_complete(t)]
     return tjobs, todo, done
 
 
-def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig, base: Path = Path("."),
+def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig,
         match: Callable[[str], bool] | None = None, force: bool = False, dry_run: bool = False) -> SweepResult:
+    """Every team and cell the params ask for, in the working directory (a project root, as for DVC)."""
     t0 = time.perf_counter()
-    tjobs, todo, done = plan(params_file, sets, base, match, force)
+    tjobs, todo, done = plan(params_file, sets, match, force)
     result = SweepResult(skipped=[_name(j) for j in done])
     cores = os.cpu_count() or 1
     if dry_run:
@@ -266,8 +267,8 @@ def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig
     jobs = cfg.jobs or (cores if cfg.backend == "local" else 0)
     threads = cfg.threads or max(1, cores // max(1, jobs or cores))
     for j in todo:
-        clear_cell(j.cell, base)
-    backend = _Local(jobs, threads, base) if cfg.backend == "local" else _Ray(cfg.address, jobs, threads, base)
+        clear_cell(j.cell)
+    backend = _Local(jobs, threads) if cfg.backend == "local" else _Ray(cfg.address, jobs, threads)
     waiting: dict[Any, list[CellJob]] = {}  # team -> its cells
     for j in todo:
         waiting.setdefault(j.cell.team, []).append(j)

@@ -1,0 +1,92 @@
+"""params.yaml: complete and valid; an unknown key or a wrong type fails before any work, naming the key."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from sgf_cli import config
+from sgf_cli.cli import app
+from sgf_cli.errors import SgfError
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = ROOT / "params.yaml"
+
+
+def _params() -> dict:
+    return yaml.safe_load(PARAMS.read_text())
+
+
+def test_params_yaml_validates():
+    config.validate_file(PARAMS)
+
+
+def test_params_yaml_has_every_section_and_key():
+    """DVC tracks the keys params.yaml holds: a key left to its dataclass default would not rerun a stage."""
+    data = _params()
+    assert set(data) == set(config.SECTIONS), "params.yaml sections differ from sgf_cli.config.SECTIONS"
+    for section, cls in config.SECTIONS.items():
+        fields = {f.name for f in dataclasses.fields(cls)}
+        assert set(data[section]) == fields, f"params.yaml {section}: {set(data[section]) ^ fields}"
+
+
+def _write(tmp_path: Path, edit) -> Path:
+    data = _params()
+    edit(data)
+    p = tmp_path / "params.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda d: d["train"].update(n_demo=100), "train.n_demo: unknown parameter"),
+    (lambda d: d["train"].update(n_demos="many"), "train.n_demos: expected an integer"),
+    (lambda d: d["grid"].update(seeds=[0, "one"]), r"grid.seeds\[1\]: expected an integer"),
+    (lambda d: d["grid"].update(variants=["none", "symmetric"]), "grid.variants: unknown 'symmetric'"),
+    (lambda d: d["grid"].update(tasks="rendezvous"), "grid.tasks: expected a list"),
+    (lambda d: d["paper"].update(extent=["all"]), "paper.extent: unknown 'all'"),
+    (lambda d: d["paper"].update(count_agents=[7]), "paper.count_agents: N = 7 has no team"),
+    (lambda d: d["augment"].update(approximate="yes"), "augment.approximate: expected true or false"),
+    (lambda d: d["evaluate"].update(episodes=2.5), "evaluate.episodes: expected an integer"),
+    (lambda d: d.update(trian={"n_demos": 5}), "trian: unknown section"),
+    (lambda d: d.update(train=[1, 2]), "train: must be a mapping"),
+])
+def test_bad_params_name_the_key(tmp_path, edit, message):
+    p = _write(tmp_path, edit)
+    with pytest.raises(SgfError, match=message):
+        config.validate_file(p)
+
+
+@pytest.mark.parametrize("argv", [
+    ["cell", "--task", "rendezvous", "--n-agents", "5", "--demos", "100", "--algo", "ma-airl", "--variant",
+     "sad", "--seed", "0"],
+    ["sweep", "--dry-run"],
+    ["report"],
+    ["collect", "--episodes", "1"],
+])
+def test_every_command_checks_the_whole_file_first(tmp_path, monkeypatch, argv):
+    """A typo in any section stops any command before it does anything, naming the key."""
+    p = _write(tmp_path, lambda d: d["train"].update(n_demo=100))
+    monkeypatch.chdir(tmp_path)
+    from sgf_cli import cli
+
+    cli._VALIDATED.clear()
+    res = CliRunner().invoke(app, [*argv, "--params", str(p), "--set", "train.seed=1"])
+    assert res.exit_code != 0
+    assert isinstance(res.exception, SgfError) and "train.n_demo: unknown parameter" in str(res.exception)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["params.yaml"]  # nothing written
+
+
+def test_set_overrides_any_key_and_checks_it():
+    grid = config.load(config.GridConfig, "grid", PARAMS, ["grid.seeds=[3, 4, 5]", "grid.demos=[300]"])
+    assert grid.seeds == [3, 4, 5] and grid.demos == [300]
+    with pytest.raises(SgfError, match=r"grid.seeds\[0\]: expected an integer"):
+        config.load(config.GridConfig, "grid", PARAMS, ["grid.seeds=[x]"])
+    with pytest.raises(SgfError, match="--set train.n_demo: unknown parameter"):
+        config.load(config.GridConfig, "grid", PARAMS, ["train.n_demo=3"])
+    with pytest.raises(SgfError, match="--set: unknown section 'trian'"):
+        config.load(config.GridConfig, "grid", PARAMS, ["trian.n_demos=3"])

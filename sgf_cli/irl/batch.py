@@ -1,0 +1,57 @@
+"""The samples a discriminator sees, and their images under the group (the SAD transform)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import torch
+
+from sgf_cli.envs import Task
+
+
+@dataclass(frozen=True)
+class TransitionBatch:
+    """B joint transitions, per agent: agent i's (o_i, a_i, o'_i) plus the global state.
+
+    `done` is termination only: a time limit is not an absorbing state, so AIRL's shaping term
+    keeps gamma*h(o') across it."""
+
+    obs: torch.Tensor  # [B, N, obs_dim]
+    action: torch.Tensor  # [B, N, act_dim] as applied (clipped)
+    next_obs: torch.Tensor  # [B, N, obs_dim]
+    state: torch.Tensor  # [B, state_dim]
+    next_state: torch.Tensor  # [B, state_dim]
+    done: torch.Tensor  # [B] bool, terminated
+
+    def __len__(self) -> int:
+        return self.obs.shape[0]
+
+    def index(self, idx: torch.Tensor) -> TransitionBatch:
+        return TransitionBatch(*(getattr(self, f)[idx] for f in _FIELDS))
+
+    @staticmethod
+    def cat(batches: list[TransitionBatch]) -> TransitionBatch:
+        return TransitionBatch(*(torch.cat([getattr(b, f) for b in batches]) for f in _FIELDS))
+
+
+_FIELDS = ("obs", "action", "next_obs", "state", "next_state", "done")
+
+
+def transform_batch(batch: TransitionBatch, task: Task, g: torch.Tensor) -> TransitionBatch:
+    """Apply group element g[k] to sample k: L_g to states and observations, K_g to actions.
+    Samples stay paired: row k of the result is exactly rho(g[k]) of row k."""
+    lay, grp = task.layouts, task.group
+    per_agent = g[:, None]
+    return replace(
+        batch,
+        obs=lay.obs.transform(batch.obs, grp, per_agent),
+        action=lay.action.transform(batch.action, grp, per_agent),
+        next_obs=lay.obs.transform(batch.next_obs, grp, per_agent),
+        state=lay.state.transform(batch.state, grp, g),
+        next_state=lay.state.transform(batch.next_state, grp, g),
+    )
+
+
+def random_elements(n: int, order: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """n group elements drawn uniformly from the non-identity ones (indices 1..order-1)."""
+    return torch.randint(1, order, (n,), generator=generator)

@@ -1,0 +1,142 @@
+"""The adversarial loop: MAPPO generates, the discriminator tells it from the expert, its logit is
+the generator's reward (DESIGN §6, the paper's Algorithm 1).
+
+Each round: collect a rollout with the current policy; take `disc_steps` discriminator steps on
+minibatches of expert and generated transitions (with SAD, plus the same loss on fresh group images
+of both); reward the rollout with the discriminator; one MAPPO update. The true reward is logged,
+never used to train.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from sgf_cli.envs import Task
+from sgf_cli.irl.batch import TransitionBatch
+from sgf_cli.irl.discriminator import Discriminator, DiscriminatorSpec, make_discriminator
+from sgf_cli.marl.mappo import Mappo, MappoConfig, Rollout
+
+CHECKPOINT_FORMAT = "sgf-irl/1"
+
+
+@dataclass(frozen=True)
+class AdversarialConfig:
+    disc: DiscriminatorSpec = field(default_factory=DiscriminatorSpec)
+    sad: bool = True
+    disc_steps: int = 4  # discriminator minibatch steps per round
+    disc_batch: int = 512  # joint transitions per side per minibatch
+    disc_lr: float = 3e-4
+
+    def __post_init__(self) -> None:
+        if self.disc_steps < 1 or self.disc_batch < 1 or not self.disc_lr > 0:
+            raise ValueError("disc_steps/disc_batch/disc_lr: must be positive")
+
+
+def rollout_transitions(rollout: Rollout) -> TransitionBatch:
+    """The rollout's joint transitions, flattened over time and worlds; next observations are the
+    true ones (an episode's final observation, never the next episode's first)."""
+    f = lambda x: x.flatten(0, 1)  # noqa: E731
+    return TransitionBatch(f(rollout.obs), f(rollout.applied_actions), f(rollout.next_obs), f(rollout.global_state),
+                           f(rollout.next_global_state), f(rollout.terminated))
+
+
+class AdversarialTrainer:
+    """Owns the generator (Mappo), the discriminator and their random streams."""
+
+    def __init__(self, task: Task, expert: TransitionBatch, mappo_cfg: MappoConfig, cfg: AdversarialConfig,
+                 seed: int = 0):
+        if len(expert) == 0:
+            raise ValueError("demos: no expert transitions to learn from")
+        self.task, self.expert, self.cfg, self.seed = task, expert, cfg, int(seed)
+        self.mappo = Mappo(task, mappo_cfg, seed)
+        self.generator = torch.Generator().manual_seed(self.seed + 7_777_777)
+        torch_state = torch.random.get_rng_state()
+        torch.manual_seed(self.seed + 99)  # the discriminator's init, without touching anyone's stream
+        self.disc: Discriminator = make_discriminator(task, cfg.disc)
+        torch.random.set_rng_state(torch_state)
+        self.opt = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc_lr)
+        self.round = 0
+        self.history: list[dict[str, float]] = []
+        self._last_return = math.nan
+
+    @property
+    def uses_logp(self) -> bool:
+        return self.cfg.disc.algo == "ma-airl"
+
+    def logp(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """log pi(a|o) of the current policy, a constant for the discriminator."""
+        with torch.no_grad():
+            return self.mappo.actor.log_prob(obs, action)
+
+    def train_discriminator(self, generated: TransitionBatch) -> dict[str, float]:
+        sums: dict[str, float] = {}
+        logp_fn = self.logp if self.uses_logp else None
+        for _ in range(self.cfg.disc_steps):
+            ie = torch.randint(len(self.expert), (self.cfg.disc_batch,), generator=self.generator)
+            ig = torch.randint(len(generated), (self.cfg.disc_batch,), generator=self.generator)
+            loss, stats = self.disc.loss(self.expert.index(ie), generated.index(ig), logp_fn, self.cfg.sad,
+                                         self.generator)
+            if not math.isfinite(float(loss.detach())):
+                raise FloatingPointError(f"discriminator loss is {float(loss.detach())} at round {self.round + 1}")
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.opt.step()
+            for k, v in stats.items():
+                sums[k] = sums.get(k, 0.0) + v
+        return {f"disc_{k}": v / self.cfg.disc_steps for k, v in sums.items()}
+
+    @torch.no_grad()
+    def rewards(self, generated: TransitionBatch, shape: torch.Size) -> torch.Tensor:
+        logp = self.logp(generated.obs, generated.action) if self.uses_logp else None
+        return self.disc.policy_reward(generated, logp).reshape(shape)
+
+    def train_round(self) -> dict[str, float]:
+        rollout = self.mappo.collect()
+        generated = rollout_transitions(rollout)
+        dstats = self.train_discriminator(generated)
+        r = self.rewards(generated, rollout.reward.shape)
+        if not bool(torch.isfinite(r).all()):
+            raise FloatingPointError(f"discriminator reward is not finite at round {self.round + 1}")
+        gstats = self.mappo.update(rollout, r)
+        self.mappo.iteration += 1
+        self.round += 1
+        if rollout.episode_returns.numel():  # episodes may span rollouts: keep the latest finished ones
+            self._last_return = float(rollout.episode_returns.mean())
+        ret = self._last_return
+        stats = {
+            "round": float(self.round), **dstats,
+            "reward_mean": float(r.mean()), "reward_std": float(r.std()),
+            "true_return": ret, "true_reward_mean": float(rollout.reward.mean()),
+            **{f"gen_{k}": v for k, v in gstats.items() if k not in ("reward_mean",)},
+        }
+        self.history.append(stats)
+        return stats
+
+    # -- resuming ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"format": CHECKPOINT_FORMAT, "mappo": self.mappo.state_dict(), "disc": self.disc.state_dict(),
+                "opt": self.opt.state_dict(), "rng": self.generator.get_state(), "round": self.round,
+                "last_return": self._last_return,
+                "history": [dict(h) for h in self.history]}
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        if d.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"format: expected {CHECKPOINT_FORMAT!r}, got {d.get('format')!r}")
+        self.mappo.load_state_dict(d["mappo"])
+        self.disc.load_state_dict(d["disc"])
+        self.opt.load_state_dict(d["opt"])
+        self.generator.set_state(d["rng"])
+        self.round = int(d["round"])
+        self._last_return = float(d["last_return"])
+        self.history = [dict(h) for h in d["history"]]
+
+
+def expert_transitions(task: Task, state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor,
+                       terminated: torch.Tensor, obs: torch.Tensor, next_obs: torch.Tensor) -> TransitionBatch:
+    """Demo rows as discriminator samples (the caller reads the file)."""
+    return TransitionBatch(obs.float(), action.float().clamp(-1, 1), next_obs.float(), state.float(),
+                           next_state.float(), terminated.bool())

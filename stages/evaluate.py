@@ -1,0 +1,106 @@
+"""`sgf evaluate`: a learned policy's true return beside the expert's and a random policy's, the
+normalised score, and how well the learned reward explains the true one.
+
+OUT: metrics.json (for DVC), reward_landscape.png, returns.png.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+import typer
+
+from sgf_cli.config import EvaluateConfig, TaskConfig, make_task
+from sgf_cli.data import collect
+from sgf_cli.envs import task_from_params
+from sgf_cli.errors import SgfError
+from sgf_cli.evaluation.figures import plot_landscape, plot_returns
+from sgf_cli.evaluation.reward import correlation, reward_landscape
+from sgf_cli.evaluation.rollout import random_policy, rollout
+from sgf_cli.irl.batch import TransitionBatch
+from sgf_cli.irl.discriminator import disc_from_payload
+from sgf_cli.marl.mappo import actor_policy
+from sgf_cli.marl.policy import load_policy_file, read_torch_file
+from stages.io import atomic_dir, write_json
+from stages.policies import check_task, load_policy
+
+
+def _transitions(task, demos) -> tuple[TransitionBatch, torch.Tensor]:
+    obs, next_obs = demos.observations(task)
+    return (TransitionBatch(obs, demos.action, next_obs, demos.state, demos.next_state, demos.terminated.bool()),
+            demos.reward)
+
+
+def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out: str | Path) -> dict:
+    model, out = Path(model), Path(out)
+    if cfg.episodes < 1:
+        raise SgfError(f"evaluate.episodes: must be at least 1, got {cfg.episodes}")
+    info_path = model / "train.json"
+    if not info_path.is_file():
+        raise SgfError(f"model: {model} is not a run folder of sgf train (no train.json)")
+    info = json.loads(info_path.read_text())
+    actor, task_params, _ = load_policy_file(model / "policy.pt")
+    task = task_from_params(task_params)
+    if task_cfg is not None:
+        check_task(task_params, make_task(task_cfg), f"model: {model}")
+    disc = disc_from_payload(read_torch_file(model / "disc.pt", "model"), task)
+
+    learned_pol = actor_policy(actor)
+    expert_spec = cfg.expert or info.get("expert") or "scripted"
+    expert_pol = load_policy(expert_spec, task, seed=cfg.seed + 1)
+    rand_pol = random_policy(task, torch.Generator().manual_seed(cfg.seed + 2))
+    learned = rollout(task, learned_pol, cfg.episodes, cfg.seed).summary()
+    expert = rollout(task, expert_pol, cfg.episodes, cfg.seed).summary()
+    rand = rollout(task, rand_pol, cfg.episodes, cfg.seed).summary()
+    gap = expert["return_mean"] - rand["return_mean"]
+    score = (learned["return_mean"] - rand["return_mean"]) / gap if abs(gap) > 1e-9 else math.nan
+
+    # Reward recovery on held-out transitions: fresh expert episodes, and non-expert ones (random and learned).
+    k, s2 = cfg.recovery_episodes, cfg.seed + 1000
+    ex_demos, _ = collect(task, load_policy(expert_spec, task, seed=s2), k, s2, {})
+    ot_demos = [collect(task, p, k, s2 + i + 1, {})[0] for i, p in enumerate((rand_pol, learned_pol))]
+    ex_batch, ex_true = _transitions(task, ex_demos)
+    with torch.no_grad():
+        c_ex = correlation(disc.recovered_reward(ex_batch), ex_true)
+        parts = [_transitions(task, d) for d in ot_demos]
+        ot_batch = TransitionBatch.cat([p[0] for p in parts])
+        ot_true = torch.cat([p[1] for p in parts])
+        c_ot = correlation(disc.recovered_reward(ot_batch), ot_true)
+        both = correlation(torch.cat([disc.recovered_reward(ex_batch), disc.recovered_reward(ot_batch)]),
+                           torch.cat([ex_true, ot_true]))
+
+    metrics = {
+        "task": task.name, "n_agents": task.n_agents, "algo": info.get("algo"), "variant": info.get("variant"),
+        "demos": info.get("demos"), "demo_unit": info.get("demo_unit"), "seed": info.get("seed"),
+        "episodes": cfg.episodes, "expert": expert_spec,
+        "return_mean": learned["return_mean"], "return_std": learned["return_std"],
+        "expert_return": expert["return_mean"], "expert_return_std": expert["return_std"],
+        "random_return": rand["return_mean"], "random_return_std": rand["return_std"],
+        "normalized_score": score,
+        "reward_pearson_expert": c_ex.pearson, "reward_spearman_expert": c_ex.spearman,
+        "reward_pearson_other": c_ot.pearson, "reward_spearman_other": c_ot.spearman,
+        "reward_pearson_all": both.pearson, "reward_spearman_all": both.spearman,
+    }
+    if task.name == "pursuit":
+        metrics.update(capture_rate=learned["terminated_rate"], expert_capture_rate=expert["terminated_rate"],
+                       random_capture_rate=rand["terminated_rate"])
+
+    # The paper's reward landscape: one agent's learned reward over its actions, at a held-out expert state.
+    row = int(min(len(ex_demos) - 1, task.horizon // 4))
+    state = task.state_from_vector(ex_demos.state[row : row + 1], ex_demos.step[row : row + 1].long())
+    axis, land = reward_landscape(disc, task, state, 0, ex_demos.action[row : row + 1].clone())
+    label = f"{info.get('algo')} {info.get('variant')} M={info.get('demos')}"
+    with atomic_dir(out) as tmp:
+        write_json(tmp / "metrics.json", metrics)
+        plot_landscape(tmp / "reward_landscape.png", axis, land, ex_demos.action[row, 0].numpy(),
+                       state, task, f"learned reward of agent 0 ({label})")
+        plot_returns(tmp / "returns.png", {"learned": learned, "expert": expert, "random": rand},
+                     f"{task.name} N={task.n_agents}: true return over {cfg.episodes} episodes")
+    typer.echo(f"{task.name} N={task.n_agents} {label}: return {learned['return_mean']:.2f} ± "
+               f"{learned['return_std']:.2f} (expert {expert['return_mean']:.2f}, random {rand['return_mean']:.2f}); "
+               f"normalised score {score:.3f}; reward corr. expert {c_ex.pearson:.2f}/{c_ex.spearman:.2f}, "
+               f"other {c_ot.pearson:.2f}/{c_ot.spearman:.2f} (Pearson/Spearman) -> {out}")
+    return metrics

@@ -1,0 +1,55 @@
+"""Per-iteration metrics of long runs: dvclive for DVC's plots, and a learning-curve PNG."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+from stages.io import atomic_file
+
+
+class Tracker:
+    """dvclive logging of scalar metrics, one step per iteration (resumable)."""
+
+    def __init__(self, directory: Path, resume: bool = False):
+        from dvclive import Live
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self.live = Live(dir=str(directory), resume=resume, save_dvc_exp=False, dvcyaml=None)
+
+    def log(self, stats: dict[str, float]) -> None:
+        for k, v in stats.items():
+            if isinstance(v, (int, float)) and math.isfinite(v):
+                self.live.log_metric(k, float(v), plot=True)
+        self.live.next_step()
+
+    def close(self) -> None:
+        self.live.end()
+
+
+def plot_curves(history: Sequence[dict[str, float]], path: Path, title: str,
+                panels: Sequence[tuple[str, str]]) -> None:
+    """One panel per (metric, label) against the iteration, written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [p for p in panels if any(p[0] in h for h in history)]
+    fig, axes = plt.subplots(1, max(len(panels), 1), figsize=(3.6 * max(len(panels), 1), 3.0), squeeze=False)
+    for ax, (key, label) in zip(axes[0], panels, strict=False):
+        xs = [i + 1 for i, h in enumerate(history) if math.isfinite(h.get(key, math.nan))]
+        ys = [h[key] for h in history if math.isfinite(h.get(key, math.nan))]
+        ax.plot(xs, ys, lw=1.2)
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("iteration", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)

@@ -1,0 +1,168 @@
+"""`sgf train`: learn a reward and a policy from demonstrations (MA-GAIL / MA-AIRL, SGDA, SAD).
+
+The run works in DIR.partial (checkpoints every few rounds, so a killed run resumes with --resume)
+and becomes DIR only when complete: a failed run never clobbers an earlier DIR.
+
+DIR: policy.pt (the generator's policy, the format every stage reads), disc.pt (the discriminator),
+train.json (what was trained on what), metrics.json, learning_curve.png, dvclive/.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from sgf_cli import __version__
+from sgf_cli.config import TaskConfig, TrainConfig, make_task
+from sgf_cli.data import file_sha256, read_demos, read_meta
+from sgf_cli.errors import SgfError
+from sgf_cli.irl.batch import TransitionBatch
+from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_payload
+from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
+from sgf_cli.marl.mappo import MappoConfig
+from sgf_cli.marl.policy import read_torch_file, save_policy
+from stages.io import atomic_file, write_json
+from stages.tracking import Tracker, plot_curves
+
+VARIANTS = {(False, False): "none", (True, False): "normal", (True, True): "sad", (False, True): "sad-only"}
+
+
+def variant_of(cfg: TrainConfig) -> str:
+    return VARIANTS[(cfg.sgda, cfg.sad)]
+
+
+def _check(cfg: TrainConfig) -> None:
+    if cfg.algo not in ("ma-gail", "ma-airl"):
+        raise SgfError(f"train.algo: expected ma-gail or ma-airl, got {cfg.algo!r}")
+    if cfg.demo_unit not in ("transitions", "episodes"):
+        raise SgfError(f"train.demo_unit: expected transitions or episodes, got {cfg.demo_unit!r}")
+    for name in ("n_demos", "iterations", "num_envs", "rollout_steps", "epochs", "minibatches", "hidden",
+                 "disc_steps", "disc_batch", "disc_hidden", "checkpoint_every"):
+        if getattr(cfg, name) < 1:
+            raise SgfError(f"train.{name}: must be at least 1, got {getattr(cfg, name)}")
+    if cfg.disc_input not in ("obs", "state"):
+        raise SgfError(f"train.disc_input: expected obs or state, got {cfg.disc_input!r}")
+    if cfg.gail_reward not in ("logit", "neg_log"):
+        raise SgfError(f"train.gail_reward: expected logit or neg_log, got {cfg.gail_reward!r}")
+
+
+def expert_batch(task, demos_path: Path, cfg: TrainConfig) -> tuple[TransitionBatch, dict[str, Any]]:
+    """The first M demonstrations (with SGDA, all images of each) as discriminator samples."""
+    meta = read_meta(demos_path, task, augmented=None)
+    if cfg.sgda and not meta.augmented:
+        raise SgfError(f"demos: {demos_path} is not augmented, but train.sgda is on (run `sgf augment` first, "
+                       "or pass --no-sgda)")
+    if not cfg.sgda and meta.augmented:
+        raise SgfError(f"demos: {demos_path} is augmented, but train.sgda is off (pass the original file, or --sgda)")
+    sel = {"transitions": cfg.n_demos} if cfg.demo_unit == "transitions" else {"episodes": cfg.n_demos}
+    d = read_demos(demos_path, task, augmented=cfg.sgda, **sel)
+    obs, next_obs = d.observations(task)
+    batch = TransitionBatch(obs.float(), d.action.float(), next_obs.float(), d.state.float(), d.next_state.float(),
+                            d.terminated.bool())
+    info = {"path": str(demos_path), "sha256": file_sha256(demos_path), "rows": len(d),
+            "source_transitions": len(d) // meta.images, "images": meta.images, "producer": meta.producer,
+            "augmented": meta.augmented}
+    return batch, info
+
+
+def _trainer(task, expert: TransitionBatch, cfg: TrainConfig) -> AdversarialTrainer:
+    mappo = MappoConfig(num_envs=cfg.num_envs, rollout_steps=cfg.rollout_steps, epochs=cfg.epochs,
+                        minibatches=cfg.minibatches, lr=cfg.lr, entropy_coef=cfg.entropy_coef,
+                        hidden=(cfg.hidden, cfg.hidden))
+    spec = DiscriminatorSpec(algo=cfg.algo, hidden=(cfg.disc_hidden, cfg.disc_hidden), shared=cfg.shared_disc,
+                             inputs=cfg.disc_input, gail_reward=cfg.gail_reward, state_only=cfg.state_only,
+                             gamma=mappo.gamma)
+    adv = AdversarialConfig(disc=spec, sad=cfg.sad, disc_steps=cfg.disc_steps, disc_batch=cfg.disc_batch,
+                            disc_lr=cfg.disc_lr)
+    return AdversarialTrainer(task, expert, mappo, adv, seed=cfg.seed)
+
+
+def run(task_cfg: TaskConfig, cfg: TrainConfig, demos: str | Path, out: str | Path, resume: bool = False) -> dict:
+    _check(cfg)
+    task = make_task(task_cfg)
+    demos, out = Path(demos), Path(out)
+    expert, demos_info = expert_batch(task, demos, cfg)
+    work = out.with_name(out.name + ".partial")
+    identity = {"task": task.name, "n_agents": task.n_agents, "algo": cfg.algo, "variant": variant_of(cfg),
+                "demos": cfg.n_demos, "demo_unit": cfg.demo_unit, "seed": cfg.seed}
+    trainer = _trainer(task, expert, cfg)
+    ckpt = work / "checkpoint.pt"
+    if resume:
+        if not ckpt.is_file() and (out / "checkpoint.pt").is_file():  # a finished run, asked for more rounds
+            shutil.rmtree(work, ignore_errors=True)
+            shutil.copytree(out, work)
+        if not ckpt.is_file():
+            raise SgfError(f"resume: no checkpoint at {ckpt} (nothing to resume; run without --resume)")
+        state = read_torch_file(ckpt, "resume")
+        if state.get("identity") != identity:
+            raise SgfError(f"resume: {ckpt} belongs to another run ({state.get('identity')}), not {identity}")
+        trainer.load_state_dict(state["trainer"])
+    else:
+        shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True, exist_ok=True)
+    tracker = Tracker(work / "dvclive", resume=resume and trainer.round > 0)
+    t0 = time.perf_counter()
+    steps_done = 0
+    bar = tqdm(total=cfg.iterations, initial=trainer.round, desc=f"train {cfg.algo} {variant_of(cfg)}",
+               unit="round", leave=False)
+    try:
+        while trainer.round < cfg.iterations:
+            try:
+                stats = trainer.train_round()
+            except FloatingPointError as e:
+                raise SgfError(f"train: {e} (lower train.disc_lr or train.lr)") from None
+            steps_done += cfg.num_envs * cfg.rollout_steps
+            stats["agent_steps_per_s"] = steps_done * task.n_agents / max(time.perf_counter() - t0, 1e-9)
+            tracker.log(stats)
+            bar.update(1)
+            bar.set_postfix(ret=f"{stats['true_return']:.1f}", acc_e=f"{stats['disc_acc_expert']:.2f}",
+                            acc_g=f"{stats['disc_acc_generated']:.2f}")
+            if trainer.round % cfg.checkpoint_every == 0 or trainer.round == cfg.iterations:
+                with atomic_file(ckpt) as tmp:
+                    torch.save({"identity": identity, "trainer": trainer.state_dict()}, tmp)
+    finally:
+        bar.close()
+        tracker.close()
+    seconds = time.perf_counter() - t0
+    return _finish(task, cfg, trainer, work, out, identity, demos_info, seconds)
+
+
+def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out: Path, identity: dict,
+            demos_info: dict, seconds: float) -> dict:
+    hist = trainer.history
+    tail = [h["true_return"] for h in hist[-10:] if math.isfinite(h["true_return"])]
+    summary = {**identity, "rounds": trainer.round, "seconds": seconds,
+               "final_true_return": sum(tail) / len(tail) if tail else math.nan,
+               "agent_steps_per_s": hist[-1]["agent_steps_per_s"] if hist and "agent_steps_per_s" in hist[-1]
+               else math.nan, "disc_acc_expert": hist[-1]["disc_acc_expert"] if hist else math.nan,
+               "disc_acc_generated": hist[-1]["disc_acc_generated"] if hist else math.nan}
+    meta = {"sgf_version": __version__, "stage": "train", **identity, "demos_sha256": demos_info["sha256"]}
+    save_policy(work / "policy.pt", trainer.mappo.actor, task, meta)
+    torch.save(disc_payload(trainer.disc), work / "disc.pt")
+    expert_spec = demos_info["producer"].get("expert", "scripted")
+    (work / "train.json").write_text(json.dumps({**identity, "config": asdict(cfg), "task_params": {
+        "name": task.name, **task.params()}, "demos_file": demos_info, "expert": expert_spec,
+        "sgf_version": __version__}, indent=2, default=str) + "\n")
+    write_json(work / "metrics.json", summary)
+    plot_curves(hist, work / "learning_curve.png", title=f"{cfg.algo} {variant_of(cfg)} M={cfg.n_demos}",
+                panels=(("true_return", "true return (logged, not trained on)"),
+                        ("disc_acc_expert", "disc. accuracy: expert"), ("disc_acc_generated", "disc. accuracy: gen."),
+                        ("disc_loss", "L"), ("disc_loss_sym", "L_S")))
+    if out.exists():
+        old = out.with_name(out.name + ".old")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(out, old)
+        os.replace(work, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(work, out)
+    return summary

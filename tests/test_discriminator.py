@@ -1,0 +1,106 @@
+"""Discriminators: the batched ensemble, the SAD transform, AIRL's shaping, and that they learn."""
+
+import pytest
+import torch
+
+from sgf_cli.envs import get_task
+from sgf_cli.irl.batch import TransitionBatch, random_elements, transform_batch
+from sgf_cli.irl.discriminator import AirlDiscriminator, DiscriminatorSpec, make_discriminator
+from sgf_cli.irl.ensemble import AgentNets, EnsembleMLP
+
+
+def batch_of(task, n=32, seed=0, policy="random"):
+    g = torch.Generator().manual_seed(seed)
+    s = task.reset(g, n)
+    for _ in range(3):
+        s, *_ = task.step(s, task.random_action(s, g))
+    a = task.scripted_action(s, g) if policy == "scripted" else task.random_action(s, g)
+    s2, _, term, _ = task.step(s, a)
+    return TransitionBatch(task.observe(s), a.clamp(-1, 1), task.observe(s2), task.global_state(s),
+                           task.global_state(s2), term)
+
+
+def test_ensemble_equals_separate_networks():
+    torch.manual_seed(0)
+    ens = EnsembleMLP(5, 7, (16, 16), 1)
+    x = torch.randn(5, 11, 7)
+    out = ens(x)
+    for k in range(5):
+        torch.testing.assert_close(out[k], ens.member(k)(x[k]), rtol=1e-6, atol=1e-6)
+
+
+def test_agent_nets_route_agent_i_to_member_i():
+    torch.manual_seed(1)
+    nets = AgentNets(4, 6, (8,), shared=False)
+    x = torch.randn(9, 4, 6)
+    out = nets(x)
+    assert out.shape == (9, 4)
+    for i in range(4):
+        torch.testing.assert_close(out[:, i], nets.net.member(i)(x[:, i]).squeeze(-1), rtol=1e-6, atol=1e-6)
+    shared = AgentNets(4, 6, (8,), shared=True)
+    torch.testing.assert_close(shared(x)[:, 2], shared.net.member(0)(x[:, 2]).squeeze(-1), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])
+def test_sad_transform_is_rho_g_and_keeps_pairs(name):
+    task = get_task(name, n_agents=4)
+    b = batch_of(task, 16)
+    g = random_elements(16, 8, torch.Generator().manual_seed(3))
+    assert bool((g > 0).all())
+    t = transform_batch(b, task, g)
+    lay, grp = task.layouts, task.group
+    for k in range(16):
+        gk = int(g[k])
+        torch.testing.assert_close(t.obs[k], b.obs[k] @ lay.obs.rep(grp)[gk].T)
+        torch.testing.assert_close(t.action[k], b.action[k] @ lay.action.rep(grp)[gk].T)
+        torch.testing.assert_close(t.next_state[k], b.next_state[k] @ lay.state.rep(grp)[gk].T)
+        # paired: the transformed observation is the observation of the transformed state
+        moved = task.transform_state(task.state_from_vector(b.state[k : k + 1]), gk)
+        torch.testing.assert_close(t.obs[k], task.observe(moved)[0], rtol=1e-5, atol=1e-5)
+    assert torch.equal(t.done, b.done)
+
+
+def test_sym_loss_is_zero_weighted_without_sad():
+    task = get_task("rendezvous", n_agents=3)
+    d = make_discriminator(task, DiscriminatorSpec(algo="ma-gail"))
+    e, g = batch_of(task, 16, 0, "scripted"), batch_of(task, 16, 1)
+    total, stats = d.loss(e, g, None, sad=False)
+    assert stats["loss_sym"] == 0.0 and abs(float(total) - stats["loss"]) < 1e-6
+    total_s, stats_s = d.loss(e, g, None, sad=True, generator=torch.Generator().manual_seed(0))
+    assert stats_s["loss_sym"] > 0 and abs(float(total_s) - stats_s["loss"] - stats_s["loss_sym"]) < 1e-5
+
+
+def test_airl_shaping_respects_done():
+    task = get_task("pursuit", n_agents=3)
+    d = AirlDiscriminator(task, DiscriminatorSpec(algo="ma-airl"))
+    b = batch_of(task, 8)
+    done = torch.tensor([True, False] * 4)
+    b = TransitionBatch(b.obs, b.action, b.next_obs, b.state, b.next_state, done)
+    h0 = d.h(b.obs)
+    h1 = d.h(b.next_obs)
+    expect = torch.where(done[:, None], -h0, 0.99 * h1 - h0)
+    torch.testing.assert_close(d.shaping(b), expect)
+    # the logit subtracts log pi
+    logp = torch.randn(8, 3)
+    torch.testing.assert_close(d.logits(b, logp), d.reward_g(b) + d.shaping(b) - logp)
+
+
+@pytest.mark.parametrize("algo", ["ma-gail", "ma-airl"])
+@pytest.mark.parametrize("sad", [False, True])
+def test_loss_falls_on_a_fixed_batch(algo, sad):
+    torch.manual_seed(0)
+    task = get_task("rendezvous", n_agents=3)
+    d = make_discriminator(task, DiscriminatorSpec(algo=algo, hidden=(32, 32)))
+    e, g = batch_of(task, 64, 0, "scripted"), batch_of(task, 64, 1)
+    opt = torch.optim.Adam(d.parameters(), lr=3e-3)
+    gen = torch.Generator().manual_seed(0)
+    logp_fn = (lambda o, a: torch.zeros(o.shape[:2])) if algo == "ma-airl" else None
+    first = None
+    for _ in range(150):
+        loss, stats = d.loss(e, g, logp_fn, sad, gen)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        first = stats["loss"] if first is None else first
+    assert stats["loss"] < 0.5 * first
+    assert stats["acc_expert"] > 0.9 and stats["acc_generated"] > 0.9

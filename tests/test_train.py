@@ -1,0 +1,138 @@
+"""`sgf train` and `sgf evaluate`: bad input, resume, atomic outputs, and that the methods learn."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from sgf_cli.cli import app
+from sgf_cli.config import EvaluateConfig, TaskConfig, TrainConfig
+from sgf_cli.errors import SgfError
+from stages import augment, collect, evaluate, train
+
+TASK = TaskConfig(name="rendezvous", n_agents=3, params={"max_steps": 30})
+TINY = TrainConfig(n_demos=60, iterations=2, num_envs=8, rollout_steps=30, epochs=2, minibatches=2, disc_steps=2,
+                   disc_batch=64, checkpoint_every=1)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("demos")
+    from sgf_cli.config import AugmentConfig, CollectConfig
+
+    collect.run(TASK, CollectConfig(expert="scripted", episodes=12, seed=1), d / "demos.parquet")
+    augment.run(AugmentConfig(), d / "demos.parquet", d / "aug.parquet", None)
+    return {"plain": d / "demos.parquet", "aug": d / "aug.parquet"}
+
+
+def _cli(args: list[str]):
+    from typer.testing import CliRunner
+
+    return CliRunner().invoke(app, args)
+
+
+def test_train_then_evaluate_writes_the_artefacts(demos, tmp_path):
+    out = tmp_path / "model"
+    res = train.run(TASK, TINY, demos["aug"], out)
+    assert res["rounds"] == 2 and res["variant"] == "sad"
+    for name in ("policy.pt", "disc.pt", "train.json", "metrics.json", "learning_curve.png", "checkpoint.pt"):
+        assert (out / name).is_file(), name
+    assert not out.with_name("model.partial").exists()
+    info = json.loads((out / "train.json").read_text())
+    assert info["demos_file"]["source_transitions"] == 60 and info["demos_file"]["rows"] == 480
+    m = evaluate.run(None, EvaluateConfig(episodes=6, recovery_episodes=2), out, tmp_path / "eval")
+    for k in ("return_mean", "expert_return", "random_return", "normalized_score", "reward_pearson_expert",
+              "reward_spearman_other"):
+        assert k in m
+    expect = (m["return_mean"] - m["random_return"]) / (m["expert_return"] - m["random_return"])
+    assert m["normalized_score"] == pytest.approx(expect)
+    assert m["algo"] == "ma-airl" and m["variant"] == "sad" and m["demos"] == 60
+    assert (tmp_path / "eval" / "reward_landscape.png").stat().st_size > 1000
+    on_disk = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert on_disk["return_mean"] == pytest.approx(m["return_mean"])
+
+
+def test_resume_reaches_the_same_weights(demos, tmp_path):
+    whole = tmp_path / "whole"
+    train.run(TASK, replace(TINY, iterations=4), demos["aug"], whole)
+    part = tmp_path / "part"
+    train.run(TASK, replace(TINY, iterations=2), demos["aug"], part)
+    train.run(TASK, replace(TINY, iterations=4), demos["aug"], part, resume=True)
+    a = torch.load(whole / "policy.pt", weights_only=True)["state_dict"]
+    b = torch.load(part / "policy.pt", weights_only=True)["state_dict"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6)
+    da = torch.load(whole / "disc.pt", weights_only=True)["state_dict"]
+    db = torch.load(part / "disc.pt", weights_only=True)["state_dict"]
+    for k in da:
+        torch.testing.assert_close(da[k], db[k], rtol=0, atol=1e-6)
+
+
+def test_a_killed_run_resumes_from_its_partial_checkpoint(demos, tmp_path, monkeypatch):
+    out = tmp_path / "model"
+    from sgf_cli.irl import trainer as tr
+
+    calls = {"n": 0}
+    real = tr.AdversarialTrainer.train_round
+
+    def dies_on_third(self):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self)
+
+    monkeypatch.setattr(tr.AdversarialTrainer, "train_round", dies_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        train.run(TASK, replace(TINY, iterations=4), demos["aug"], out)
+    assert not out.exists() and (tmp_path / "model.partial" / "checkpoint.pt").is_file()
+    monkeypatch.setattr(tr.AdversarialTrainer, "train_round", real)
+    res = train.run(TASK, replace(TINY, iterations=4), demos["aug"], out, resume=True)
+    assert res["rounds"] == 4 and (out / "policy.pt").is_file()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--no-sgda", "--demos", "{aug}"], "is augmented, but train.sgda is off"),
+        (["--sgda", "--demos", "{plain}"], "is not augmented, but train.sgda is on"),
+        (["--n-agents", "4", "--demos", "{aug}"], "n_agents is 3, expected 4"),
+        (["--task", "pursuit", "--demos", "{aug}"], "task is rendezvous, expected pursuit"),
+        (["--n-demos", "100000", "--demos", "{aug}"], "transitions, 100000 requested"),
+        (["--algo", "bc", "--demos", "{aug}"], "train.algo"),
+        (["--demos", "{missing}"], "no such file"),
+    ],
+)
+def test_bad_input_is_one_line_and_writes_nothing(demos, tmp_path, args, message, capsys):
+    import subprocess
+    import sys
+
+    fill = {"aug": str(demos["aug"]), "plain": str(demos["plain"]), "missing": str(tmp_path / "nope.parquet")}
+    args = [a.format(**fill) for a in args]
+    base = ["--task", "rendezvous", "--n-agents", "3", "--set", "task.params={max_steps: 30}", "--iterations", "1"]
+    # later flags win: the parametrised ones come last
+    cmd = [sys.executable, "-m", "sgf_cli.cli", "train", *base, *args, "--out", str(tmp_path / "m")]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.strip().splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and message in lines[0], p.stderr
+    assert not (tmp_path / "m").exists() and not (tmp_path / "m.partial").exists()
+
+
+def test_nan_in_a_loss_stops_the_run_and_keeps_an_earlier_output(demos, tmp_path, monkeypatch):
+    out = tmp_path / "model"
+    train.run(TASK, TINY, demos["aug"], out)
+    before = (out / "policy.pt").read_bytes()
+    from sgf_cli.irl import discriminator as dmod
+
+    def nan_loss(self, expert, generated, logp_fn, sad, generator=None):
+        z = self.logits(expert, None).sum() * float("nan")
+        return z, {"loss": float("nan"), "acc_expert": 0.0, "acc_generated": 0.0, "loss_sym": 0.0}
+
+    monkeypatch.setattr(dmod.Discriminator, "loss", nan_loss)
+    with pytest.raises(SgfError, match="discriminator loss is nan"):
+        train.run(TASK, TINY, demos["aug"], out)
+    assert (out / "policy.pt").read_bytes() == before

@@ -6,6 +6,7 @@ flags win over both. Errors print one line and exit non-zero.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -154,6 +155,70 @@ def augment(
     cfg = load(AugmentConfig, "augment", _params(params), set_, group=group, approximate=approximate, check=check)
     expect = _task_cfg(params, set_, task, n_agents) if task is not None or n_agents is not None else None
     stage.run(cfg, in_, out, expect)
+
+
+# --- symmetry-guided adversarial IRL (issue 4) ---------------------------------------------------
+
+
+@app.command()
+def train(
+    demos: Annotated[Path, typer.Option(help="Demo file: the augmented one with --sgda, the original without.")] = Path(
+        "data/demos_aug.parquet"),
+    out: Annotated[Path, typer.Option(help="Run folder to write (policy.pt, disc.pt, metrics, curves).")] = Path(
+        "data/model"),
+    task: TaskOpt = None,
+    n_agents: AgentsOpt = None,
+    algo: Annotated[str | None, typer.Option(help="ma-gail | ma-airl (train.algo).")] = None,
+    sgda: Annotated[bool | None, typer.Option("--sgda/--no-sgda", help="Learn from the D4-augmented demos "
+                                              "(train.sgda).")] = None,
+    sad: Annotated[bool | None, typer.Option("--sad/--no-sad", help="Symmetry-aware discriminator loss L + L_S "
+                                             "(train.sad).")] = None,
+    n_demos: Annotated[int | None, typer.Option("--n-demos", help="M: how many demonstrations from the file's "
+                                                "start (train.n_demos).")] = None,
+    demo_unit: Annotated[str | None, typer.Option(help="What M counts: transitions (the paper's M) | episodes "
+                                                  "(train.demo_unit).")] = None,
+    iterations: Annotated[int | None, typer.Option(help="Adversarial rounds (train.iterations).")] = None,
+    disc_steps: Annotated[int | None, typer.Option(help="Discriminator steps per round (train.disc_steps).")] = None,
+    disc_batch: Annotated[int | None, typer.Option(help="Transitions per side per discriminator step "
+                                                   "(train.disc_batch).")] = None,
+    num_envs: Annotated[int | None, typer.Option(help="Worlds the generator runs at once (train.num_envs).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed (train.seed).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue a killed run from its last checkpoint.")] = False,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Learn a reward and a policy from demonstrations: MA-GAIL or MA-AIRL with a MAPPO generator, with
+    SGDA (augmented demos) and SAD (symmetry-aware discriminator). S-MA-AIRL is --sgda --sad."""
+    from sgf_cli.config import TrainConfig, load
+    from stages import train as stage
+
+    cfg = load(TrainConfig, "train", _params(params), set_, algo=algo, sgda=sgda, sad=sad, n_demos=n_demos,
+               demo_unit=demo_unit, iterations=iterations, disc_steps=disc_steps, disc_batch=disc_batch,
+               num_envs=num_envs, seed=seed)
+    res = stage.run(_task_cfg(params, set_, task, n_agents), cfg, demos, out, resume=resume)
+    typer.echo(f"wrote {out}: {res['rounds']} rounds in {res['seconds']:.0f} s, true return (last rounds) "
+               f"{res['final_true_return']:.2f}, {res['agent_steps_per_s']:.0f} agent-steps/s")
+
+
+@app.command()
+def evaluate(
+    model: Annotated[Path, typer.Option(help="A run folder of sgf train.")] = Path("data/model"),
+    out: Annotated[Path, typer.Option(help="Folder for metrics.json and the figures.")] = Path("data/eval"),
+    episodes: Annotated[int | None, typer.Option(help="Evaluation episodes, deterministic actions "
+                                                 "(evaluate.episodes).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed (evaluate.seed).")] = None,
+    expert: Annotated[str | None, typer.Option(help="Expert to compare with (default: the one that made the demos) "
+                                               "(evaluate.expert).")] = None,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """True return of a learned policy beside the expert and a random policy, the normalised score, and how
+    well the learned reward explains the true one (correlations, reward landscape)."""
+    from sgf_cli.config import EvaluateConfig, load
+    from stages import evaluate as stage
+
+    cfg = load(EvaluateConfig, "evaluate", _params(params), set_, episodes=episodes, seed=seed, expert=expert)
+    stage.run(None, cfg, model, out)
 
 
 # --- export and deploy to robots, the stand-in fleet, recording demos on robots (issue 6) ---------
@@ -419,6 +484,9 @@ def report(
 
 
 def main() -> None:
+    # One intra-op thread unless asked otherwise: the tensors are small, and on a busy 2-core machine a
+    # second thread waiting for a core made training up to 10x slower (measured: 1.2 s vs 12 s a round).
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         app()
     except SgfError as e:

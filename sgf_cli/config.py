@@ -27,20 +27,28 @@ class TaskConfig:
 
 @dataclass(frozen=True)
 class TrainExpertConfig:
-    expert: str = "mappo"  # mappo | scripted (the task's rule or law, no training)
+    expert: str = "auto"  # auto (vicsek: scripted, else mappo) | mappo | scripted (the task's rule or law)
     iterations: int = 150
     num_envs: int = 64
     rollout_steps: int = 100
     epochs: int = 5
     minibatches: int = 4
     lr: float = 3e-4
+    critic_lr: float = 1e-3
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip: float = 0.2
+    value_clip: float = 0.2
     entropy_coef: float = 0.0
-    hidden: int = 64
+    max_grad_norm: float = 0.5
+    hidden: int = 64  # actor: `layers` tanh layers of this width
+    layers: int = 2
+    critic_hidden: int = 128
+    log_std_init: float = -0.5
     seed: int = 0
+    checkpoint_every: int = 10  # iterations between checkpoints (and always at the end)
     eval_episodes: int = 100
+    eval_seed: int = 12345
 
 
 @dataclass(frozen=True)
@@ -64,22 +72,27 @@ class AugmentConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     algo: str = "ma-airl"  # ma-gail | ma-airl
-    sgda: bool = True
-    sad: bool = True
-    n_demos: int = 100
+    sgda: bool = True  # learn from the augmented demos file (SGDA); false: the original file
+    sad: bool = True  # symmetry-aware discriminator loss L + L_S
+    n_demos: int = 100  # M: joint transitions (or episodes, see demo_unit) taken from the file's start
     demo_unit: str = "transitions"  # transitions | episodes
-    iterations: int = 100
+    iterations: int = 100  # adversarial rounds (one rollout, disc_steps discriminator steps, one MAPPO update)
     num_envs: int = 32
     rollout_steps: int = 100
-    disc_steps: int = 4
-    disc_batch: int = 512
-    disc_lr: float = 3e-4
+    epochs: int = 5
+    minibatches: int = 4
     lr: float = 3e-4
+    entropy_coef: float = 0.0
     hidden: int = 64
-    shared_disc: bool = False
-    disc_input: str = "obs"  # obs | state
-    gail_reward: str = "logit"  # logit (log D - log(1-D)) | neg_log (-log(1-D))
-    state_only: bool = False
+    disc_steps: int = 8
+    disc_batch: int = 512
+    disc_lr: float = 1e-3
+    disc_hidden: int = 64
+    shared_disc: bool = False  # one discriminator network for all agents instead of D_1..D_N
+    disc_input: str = "obs"  # obs: agent i's (o, a, o') | state: the global state
+    gail_reward: str = "logit"  # logit: log D - log(1-D) | neg_log: -log(1-D)
+    state_only: bool = False  # AIRL: reward g(o) instead of g(o, a)
+    checkpoint_every: int = 10
     seed: int = 0
 
 
@@ -87,7 +100,8 @@ class TrainConfig:
 class EvaluateConfig:
     episodes: int = 100
     seed: int = 12345
-    deterministic: bool = True
+    expert: str = ""  # the expert to compare with; empty: the one recorded in the demos the model learned from
+    recovery_episodes: int = 8  # held-out episodes per policy for the reward-recovery correlations
 
 
 @dataclass(frozen=True)
@@ -237,14 +251,24 @@ def read_params(path: str | Path | None) -> dict[str, Any]:
 
 
 def parse_sets(sets: list[str] | None) -> dict[str, dict[str, Any]]:
-    """['train.n_demos=300', ...] -> {'train': {'n_demos': 300}}; values parsed as YAML scalars."""
+    """['train.n_demos=300', 'task.params.r_c=30'] -> {'train': {'n_demos': 300}, 'task': {'params': {'r_c': 30}}};
+    values parsed as YAML scalars (or flow collections: task.params={max_steps: 50})."""
     out: dict[str, dict[str, Any]] = {}
     for item in sets or []:
         if "=" not in item or "." not in item.split("=", 1)[0]:
             raise SgfError(f"--set: expected section.key=value, got {item!r}")
         key, raw = item.split("=", 1)
-        section, name = key.split(".", 1)
-        out.setdefault(section, {})[name] = yaml.safe_load(raw) if raw != "" else ""
+        try:
+            value = yaml.safe_load(raw) if raw != "" else ""
+        except yaml.YAMLError:
+            raise SgfError(f"--set: cannot parse the value of {key} ({raw!r})") from None
+        *path, last = key.split(".")
+        node: dict[str, Any] = out
+        for part in path:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise SgfError(f"--set: {key} sets inside a value that is not a mapping")
+        node[last] = value
     return out
 
 
@@ -259,7 +283,10 @@ def build(cls: type[T], section: str, *layers: dict[str, Any] | None) -> T:
                 continue
             if key not in fields:
                 raise SgfError(f"{section}.{key}: unknown parameter; known: {', '.join(fields)}")
-            values[key] = _coerce(f"{section}.{key}", hints[key], value)
+            value = _coerce(f"{section}.{key}", hints[key], value)
+            if isinstance(value, dict) and isinstance(values.get(key), dict):
+                value = {**values[key], **value}  # a mapping (task.params) is merged key by key
+            values[key] = value
     return cls(**values)
 
 

@@ -42,34 +42,33 @@ def control_edge(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sens
     Returns (xi [B, 2] = p_c - p_e, L_r [B], l [B], seen [B] bool): the edge length and the
     distance from its endpoint on the -eta_v side to the midpoint m of e and c.
     """
-    xi_all = pursuers - evader[:, None, :]
+    # x and y apart: [B, N] tensors vectorise, a trailing axis of 2 does not. xi_all = (xx, xy).
+    ex, ey = evader[:, 0:1], evader[:, 1:2]
+    xx, xy = pursuers[..., 0] - ex, pursuers[..., 1] - ey
     # sqrt of the sum of squares, not .norm(): norm rounds (x, y) and (y, x) differently, which breaks
     # the exact D4 symmetry where the edge is ill-conditioned (near-parallel bisectors).
-    dist = (xi_all * xi_all).sum(-1).sqrt()
+    dist = (xx * xx + xy * xy).sqrt()
     seen = dist <= sense
-    c = dist.masked_fill(~seen, math.inf).argmin(dim=-1)
-    xi = xi_all.gather(1, c[:, None, None].expand(-1, 1, 2))[:, 0]
-    dxi = dist.gather(1, c[:, None])[:, 0].clamp_min(1e-12)
-    eta_h = xi / dxi[:, None]
-    eta_v = torch.stack([-eta_h[:, 1], eta_h[:, 0]], -1)
-    m = evader + 0.5 * xi
-    # Half-planes n.x <= b: bisectors against the other sensed pursuers, then the four walls.
-    nb = (xi_all * (evader[:, None, :] + 0.5 * xi_all)).sum(-1)
-    walls = torch.tensor([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], dtype=evader.dtype)
-    normals = torch.cat([xi_all, walls.expand(evader.shape[0], 4, 2)], dim=1)
-    bounds = torch.cat([nb, torch.full((evader.shape[0], 4), half, dtype=evader.dtype)], dim=1)
-    # A pursuer on the very spot of c (both clipped into a corner) repeats c's bisector: leave it out.
-    twin = (xi_all == xi[:, None, :]).all(-1)
-    active = torch.cat([seen & ~twin, torch.ones(evader.shape[0], 4, dtype=torch.bool)], dim=1)
+    c = dist.masked_fill(~seen, math.inf).argmin(dim=-1, keepdim=True)
+    cx, cy = xx.gather(1, c), xy.gather(1, c)
+    dxi = dist.gather(1, c).clamp_min(1e-12)
+    vx, vy = -(cy / dxi), cx / dxi  # eta_v: eta_h = xi / |xi| rotated by +90 degrees
+    mx, my = ex + 0.5 * cx, ey + 0.5 * cy
+    # Half-planes n.x <= b: bisectors against the other sensed pursuers, then the four walls
+    # (normals (1, 0), (-1, 0), (0, 1), (0, -1), bound `half`). A pursuer on the very spot of c (both
+    # clipped into a corner) repeats c's bisector: leave it out.
+    nb = xx * (ex + 0.5 * xx) + xy * (ey + 0.5 * xy)
+    active = seen & ~((xx == cx) & (xy == cy))
+    active = torch.cat([active, active.new_ones(active.shape[0], 4)], dim=1)
     # Along m + t*eta_v each constraint reads t*(n.eta_v) <= b - n.m.
-    slope = (normals * eta_v[:, None, :]).sum(-1)
-    room = bounds - (normals * m[:, None, :]).sum(-1)
+    slope = torch.cat([xx * vx + xy * vy, vx, -vx, vy, -vy], dim=1)
+    room = torch.cat([nb - (xx * mx + xy * my), half - mx, half + mx, half - my, half + my], dim=1)
     eps = 1e-9
     t_ratio = room / torch.where(slope.abs() > eps, slope, 1.0)
     t_hi = t_ratio.masked_fill(~(active & (slope > eps)), math.inf).amin(dim=-1)
     t_lo = t_ratio.masked_fill(~(active & (slope < -eps)), -math.inf).amax(dim=-1)
     t_hi, t_lo = t_hi.clamp(min=0.0), t_lo.clamp(max=0.0)  # m lies on the edge; guard rounding
-    return xi, t_hi - t_lo, -t_lo, seen.any(dim=-1)
+    return torch.cat([cx, cy], dim=1), t_hi - t_lo, -t_lo, seen.any(dim=-1)
 
 
 def evader_direction(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sense: float = math.inf):

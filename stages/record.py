@@ -40,12 +40,12 @@ def run(task_cfg: TaskConfig, cfg: DeployConfig, duration: float, out: str | Pat
             backend.connect(cfg.connect_timeout)
         except FleetError as e:
             raise SgfError(f"record: {e}") from None
+        typer.echo(f"record: listening to {len(fleet.robots)} robots on {cfg.url} for {duration:g} s", err=True)
         t0 = time.monotonic()
         with tqdm(total=round(duration), desc=f"record {len(fleet.robots)} robots", unit="s", leave=False) as bar:
             while (left := duration - (time.monotonic() - t0)) > 0:
                 time.sleep(min(0.25, left))
-                bar.n = int(time.monotonic() - t0)
-                bar.refresh()
+                bar.update(int(time.monotonic() - t0) - bar.n)
     except KeyboardInterrupt:
         stopped_early = "Ctrl-C"
     except Terminated:

@@ -23,7 +23,7 @@ train_expert:
   gamma: 0.99
   gae_lambda: 0.95
   clip: 0.2
-  value_clip: 0.2
+  value_clip: 1.0                     # in normalised value units (0: off)
   entropy_coef: 0.0
   max_grad_norm: 0.5
   hidden: 64                          # actor: `layers` tanh layers of this width

@@ -98,6 +98,33 @@ def bench_envs(
 # --- later stages register below (one command each) --------------------------------------------
 
 
+@app.command("train-expert")
+def train_expert(
+    out: Annotated[Path, typer.Option(help="Expert folder to write (policy.pt or expert.json, checkpoint.pt, "
+                                      "metrics.json, learning_curve.png, dvclive/).")] = Path("data/expert"),
+    task: TaskOpt = None,
+    n_agents: AgentsOpt = None,
+    expert: Annotated[str | None, typer.Option(
+        help="auto (vicsek: the rule, else MAPPO) | mappo | scripted (the task's law or rule, evaluated, no "
+        "training) (train_expert.expert).")] = None,
+    iterations: Annotated[int | None, typer.Option(help="MAPPO iterations in all, counting resumed ones "
+                                                   "(train_expert.iterations).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed (train_expert.seed).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue a killed run from OUT.partial/checkpoint.pt, "
+                                         "or extend a finished one from OUT/checkpoint.pt to --iterations.")] = False,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Train an expert with MAPPO on the task's true reward (or take the scripted rule), evaluate it
+    beside the scripted and random policies, and write it where `sgf collect --expert` reads it."""
+    from sgf_cli.config import TrainExpertConfig, load
+    from stages import train_expert as stage
+
+    cfg = load(TrainExpertConfig, "train_expert", _params(params), set_, expert=expert, iterations=iterations,
+               seed=seed)
+    stage.run(_task_cfg(params, set_, task, n_agents), cfg, out, resume=resume)
+
+
 @app.command()
 def collect(
     out: Annotated[Path, typer.Option("--out", help="Demo file to write (Parquet, DESIGN §5).")] = Path(

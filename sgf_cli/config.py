@@ -38,7 +38,7 @@ class TrainExpertConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip: float = 0.2
-    value_clip: float = 0.2
+    value_clip: float = 1.0  # in normalised value units (0: off)
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
     hidden: int = 64  # actor: `layers` tanh layers of this width

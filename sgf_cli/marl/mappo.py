@@ -1,0 +1,346 @@
+"""MAPPO on the batched vector env, with the reward left pluggable.
+
+One iteration is `collect()` then `update(rollout, rewards)`. The expert trainer passes the task's
+true reward (`train_iteration()`); the IRL trainer collects, trains its discriminator on the
+rollout, and passes the discriminator's rewards:
+
+    trainer = Mappo(task, MappoConfig(num_envs=64, rollout_steps=100), seed=0)
+    rollout = trainer.collect()                     # Rollout, time-major [T, B, ...]
+    stats = trainer.update(rollout, rewards)        # rewards [T, B, N]
+    trainer.state_dict() / load_state_dict(...)     # everything to resume bit for bit
+
+The details that matter (marlbenchmark/on-policy): shared actor, centralised per-agent critic,
+GAE, value normalisation, clipped surrogate and clipped value loss, entropy bonus, Adam with
+gradient-norm clipping, orthogonal init, observation normalisation. A time-limit truncation
+bootstraps from the value of the final state (on-policy treats it as terminal: we don't).
+
+Normalisers are updated after the PPO epochs, from the rollout just used: during collection and
+the update the actor is one fixed function, so the first epoch's ratio is exactly 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from sgf_cli.envs import Task, VecEnv
+from sgf_cli.evaluation.rollout import Policy
+from sgf_cli.marl.critic import CentralCritic
+from sgf_cli.marl.gae import gae
+from sgf_cli.marl.policy import GaussianActor
+
+CHECKPOINT_FORMAT = "sgf-mappo/1"
+
+
+@dataclass(frozen=True)
+class MappoConfig:
+    num_envs: int = 64
+    rollout_steps: int = 100
+    epochs: int = 5
+    minibatches: int = 4
+    lr: float = 3e-4
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    value_clip: float = 1.0  # in normalised value units (0: off); 0.2 there stalls the critic for many iterations
+    entropy_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    hidden: tuple[int, ...] = (64, 64)
+    critic_hidden: tuple[int, ...] = (128, 128)
+    log_std_init: float = -0.5
+
+    def __post_init__(self) -> None:
+        for name in ("num_envs", "rollout_steps", "epochs", "minibatches"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: must be at least 1, got {getattr(self, name)!r}")
+        for name in ("lr", "critic_lr", "clip", "max_grad_norm"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"{name}: must be positive, got {getattr(self, name)!r}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ValueError(f"gamma/gae_lambda: must lie in (0, 1] and [0, 1], got {self.gamma}, {self.gae_lambda}")
+        if self.entropy_coef < 0 or self.value_clip < 0:
+            raise ValueError("entropy_coef/value_clip: must not be negative")
+        if not self.hidden or not self.critic_hidden or min(self.hidden + self.critic_hidden) < 1:
+            raise ValueError("hidden/critic_hidden: need at least one layer of positive width")
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """T steps of B worlds of N agents, time-major. `next_obs`/`next_global_state` are the true next
+    ones: at an episode's end the final observation, never the one of the world that replaced it."""
+
+    obs: torch.Tensor  # [T, B, N, obs_dim] raw observations
+    next_obs: torch.Tensor  # [T, B, N, obs_dim]
+    actions: torch.Tensor  # [T, B, N, act_dim] the raw Gaussian sample (what logp is of)
+    applied_actions: torch.Tensor  # [T, B, N, act_dim] clipped to [-1, 1]: what the env applied
+    logp: torch.Tensor  # [T, B, N] log pi(actions | obs) at collection
+    values: torch.Tensor  # [T, B, N] V(global_state, obs) in return units
+    next_values: torch.Tensor  # [T, B, N] V(next_global_state, next_obs): the bootstrap of every step
+    global_state: torch.Tensor  # [T, B, state_dim]
+    next_global_state: torch.Tensor  # [T, B, state_dim]
+    reward: torch.Tensor  # [T, B, N] the task's true reward
+    terminated: torch.Tensor  # [T, B] bool: ended by the task (no bootstrap)
+    truncated: torch.Tensor  # [T, B] bool: the time limit (bootstraps from next_values)
+    episode_returns: torch.Tensor  # [E] true return of each episode that ended in this rollout
+    episode_lengths: torch.Tensor  # [E]
+    episode_terminated: torch.Tensor  # [E] bool
+
+    @property
+    def done(self) -> torch.Tensor:
+        return self.terminated | self.truncated
+
+
+RewardFn = Callable[[Rollout], torch.Tensor]
+
+
+def true_reward(rollout: Rollout) -> torch.Tensor:
+    return rollout.reward
+
+
+class Mappo:
+    """The trainer: owns the actor, critic, optimisers, vector env and every random stream.
+
+    `seed` seeds the network init and action/minibatch sampling (self.generator) and, offset, the
+    env. Nothing reads torch's global RNG, so two trainers in one process do not disturb each other.
+    """
+
+    def __init__(self, task: Task, cfg: MappoConfig = MappoConfig(), seed: int = 0):
+        self.task, self.cfg, self.seed = task, cfg, int(seed)
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self.actor = GaussianActor(task.obs_dim, task.act_dim, cfg.hidden, cfg.log_std_init, self.generator)
+        self.critic = CentralCritic(task.state_dim, task.obs_dim, cfg.critic_hidden, self.generator)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr, eps=1e-5)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, eps=1e-5)
+        self.env = VecEnv(task, cfg.num_envs, seed=self.seed + 1_000_003)
+        self.obs = self.env.reset()
+        self.iteration = 0
+        self.env_steps = 0
+        self.history: list[dict[str, float]] = []
+        self._last_return = math.nan
+
+    # -- one iteration ----------------------------------------------------------------------
+
+    @torch.no_grad()
+    def collect(self) -> Rollout:
+        """Run the current stochastic policy for rollout_steps steps of every world."""
+        T, env = self.cfg.rollout_steps, self.env
+        obs_l, nobs_l, act_l, app_l, logp_l, val_l, gs_l, ngs_l, rew_l, term_l, trunc_l = ([] for _ in range(11))
+        ep_ret, ep_len, ep_term = [], [], []
+        obs = self.obs
+        gs = env.global_state()
+        for _ in range(T):
+            mean = self.actor(obs)
+            action = mean + self.actor.log_std.exp() * torch.randn(mean.shape, generator=self.generator)
+            logp = self.actor.log_prob_from_mean(mean, action)
+            applied = action.clamp(-1.0, 1.0)
+            value = self.critic.values(gs, obs)
+            out = env.step(applied)
+            obs_l.append(obs)
+            nobs_l.append(out.final_obs)
+            act_l.append(action)
+            app_l.append(applied)
+            logp_l.append(logp)
+            val_l.append(value)
+            gs_l.append(gs)
+            ngs_l.append(out.final_global)
+            rew_l.append(out.reward)
+            term_l.append(out.terminated)
+            trunc_l.append(out.truncated)
+            done = out.terminated | out.truncated
+            if bool(done.any()):
+                ep_ret.append(out.episode_return[done])
+                ep_len.append(out.episode_length[done])
+                ep_term.append(out.terminated[done])
+            obs = out.obs
+            gs = env.global_state()
+        self.obs = obs
+        next_obs, next_gs = torch.stack(nobs_l), torch.stack(ngs_l)
+        self.env_steps += T * self.cfg.num_envs
+        empty = torch.zeros(0)
+        return Rollout(
+            obs=torch.stack(obs_l), next_obs=next_obs, actions=torch.stack(act_l), applied_actions=torch.stack(app_l),
+            logp=torch.stack(logp_l), values=torch.stack(val_l), next_values=self.critic.values(next_gs, next_obs),
+            global_state=torch.stack(gs_l), next_global_state=next_gs, reward=torch.stack(rew_l),
+            terminated=torch.stack(term_l), truncated=torch.stack(trunc_l),
+            episode_returns=torch.cat(ep_ret) if ep_ret else empty,
+            episode_lengths=torch.cat(ep_len) if ep_len else empty.long(),
+            episode_terminated=torch.cat(ep_term) if ep_term else empty.bool(),
+        )
+
+    def update(self, rollout: Rollout, rewards: torch.Tensor) -> dict[str, float]:
+        """PPO epochs on `rollout` with `rewards` [T, B, N], then the normaliser updates."""
+        cfg = self.cfg
+        if rewards.shape != rollout.reward.shape:
+            raise ValueError(f"rewards: expected shape {tuple(rollout.reward.shape)}, got {tuple(rewards.shape)}")
+        rewards = rewards.detach().to(rollout.values.dtype)
+        adv, ret = gae(rewards, rollout.values, rollout.next_values, rollout.terminated, rollout.truncated,
+                       cfg.gamma, cfg.gae_lambda)
+        self.critic.value_norm.update(ret.reshape(-1, 1))
+        obs = rollout.obs.reshape(-1, self.task.obs_dim)
+        gs = rollout.global_state.unsqueeze(-2).expand(*rollout.obs.shape[:-1], self.task.state_dim)
+        gs = gs.reshape(-1, self.task.state_dim)
+        act = rollout.actions.reshape(-1, self.task.act_dim)
+        old_logp, adv, ret = rollout.logp.reshape(-1), adv.reshape(-1), ret.reshape(-1)
+        old_v = rollout.values.reshape(-1)
+        adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
+        ret_n, old_vn = self.critic.normalize(ret), self.critic.normalize(old_v)
+        m = obs.shape[0]
+        mb = max(1, m // cfg.minibatches)
+        sums = {k: 0.0 for k in ("policy_loss", "value_loss", "approx_kl", "clip_frac", "actor_grad", "critic_grad")}
+        count = 0
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(m, generator=self.generator)
+            for start in range(0, m - mb + 1, mb):
+                idx = perm[start:start + mb]
+                logp = self.actor.log_prob(obs[idx], act[idx])
+                log_ratio = logp - old_logp[idx]
+                ratio = log_ratio.exp()
+                a = adv_n[idx]
+                pg = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a).mean()
+                actor_loss = pg - cfg.entropy_coef * self.actor.entropy()
+                self.actor_opt.zero_grad(set_to_none=True)
+                actor_loss.backward()
+                ag = nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.max_grad_norm)
+                self.actor_opt.step()
+
+                v = self.critic(gs[idx], obs[idx])
+                err = (v - ret_n[idx]).square()
+                if cfg.value_clip > 0:
+                    v_clip = old_vn[idx] + (v - old_vn[idx]).clamp(-cfg.value_clip, cfg.value_clip)
+                    err = torch.max(err, (v_clip - ret_n[idx]).square())
+                value_loss = 0.5 * err.mean()
+                self.critic_opt.zero_grad(set_to_none=True)
+                value_loss.backward()
+                cg = nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
+                self.critic_opt.step()
+
+                with torch.no_grad():
+                    sums["policy_loss"] += float(pg)
+                    sums["value_loss"] += float(value_loss)
+                    sums["approx_kl"] += float(((ratio - 1) - log_ratio).mean())
+                    sums["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                    sums["actor_grad"] += float(ag)
+                    sums["critic_grad"] += float(cg)
+                count += 1
+        with torch.no_grad():
+            self.actor.obs_norm.update(rollout.obs)
+            self.critic.obs_norm.update(rollout.obs)
+            self.critic.state_norm.update(rollout.global_state)
+            var_ret = ret.var()
+            explained = 1.0 - float((ret - old_v).var() / var_ret) if float(var_ret) > 0 else math.nan
+        stats = {k: v / max(count, 1) for k, v in sums.items()}
+        stats.update(entropy=float(self.actor.entropy().detach()) / self.task.act_dim,
+                     action_std=float(self.actor.log_std.detach().exp().mean()), explained_variance=explained,
+                     reward_mean=float(rewards.mean()))
+        return stats
+
+    def train_iteration(self, reward_fn: RewardFn | None = None) -> dict[str, float]:
+        """collect + update with reward_fn(rollout) (default: the true reward); returns the stats,
+        also appended to `history`."""
+        t0 = time.perf_counter()
+        rollout = self.collect()
+        t1 = time.perf_counter()
+        rewards = (reward_fn or true_reward)(rollout)
+        stats = self.update(rollout, rewards)
+        t2 = time.perf_counter()
+        self.iteration += 1
+        if rollout.episode_returns.numel():
+            self._last_return = float(rollout.episode_returns.mean())
+        steps = self.cfg.rollout_steps * self.cfg.num_envs
+        stats.update(
+            iteration=float(self.iteration), env_steps=float(self.env_steps),
+            episode_return=self._last_return, episodes=float(rollout.episode_returns.numel()),
+            capture_rate=float(rollout.episode_terminated.float().mean()) if rollout.episode_terminated.numel()
+            else math.nan,
+            true_reward_mean=float(rollout.reward.mean()),
+            env_steps_per_s=steps / max(t2 - t0, 1e-9),
+            agent_steps_per_s=steps * self.task.n_agents / max(t2 - t0, 1e-9),
+            collect_s=t1 - t0, update_s=t2 - t1,
+        )
+        self.history.append(stats)
+        return stats
+
+    # -- acting -----------------------------------------------------------------------------
+
+    def policy(self, deterministic: bool = True, generator: torch.Generator | None = None) -> Policy:
+        """The actor as an evaluation Policy (state, obs) -> clipped action."""
+        return actor_policy(self.actor, deterministic, generator)
+
+    # -- resuming ---------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything to resume exactly: weights, optimisers, normalisers (buffers), both RNG
+        streams, the worlds in flight, counters and the metrics history. Plain types and tensors."""
+        st = self.env.state
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "task": {"name": self.task.name, **self.task.params()},
+            "config": config_to_dict(self.cfg),
+            "seed": self.seed,
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "rng": self.generator.get_state(),
+            "env_rng": self.env.get_rng_state(),
+            "env_state": {f.name: getattr(st, f.name).clone() for f in dataclasses.fields(st)},
+            # VecEnv keeps the running return of each world privately; it is part of the env's state.
+            "env_return": self.env._ret.clone(),
+            "obs": self.obs.clone(),
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
+            "last_return": self._last_return,
+            "history": [dict(h) for h in self.history],
+        }
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        if d.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"format: expected {CHECKPOINT_FORMAT!r}, got {d.get('format')!r}")
+        self.actor.load_state_dict(d["actor"])
+        self.critic.load_state_dict(d["critic"])
+        self.actor_opt.load_state_dict(d["actor_opt"])
+        self.critic_opt.load_state_dict(d["critic_opt"])
+        self.generator.set_state(d["rng"])
+        self.env.set_rng_state(d["env_rng"])
+        self.env.state = dataclasses.replace(self.env.state, **d["env_state"])
+        self.env._ret = d["env_return"].clone()
+        self.obs = d["obs"].clone()
+        self.iteration, self.env_steps = int(d["iteration"]), int(d["env_steps"])
+        self._last_return = float(d["last_return"])
+        self.history = [dict(h) for h in d["history"]]
+
+    @classmethod
+    def from_state_dict(cls, task: Task, d: dict[str, Any]) -> Mappo:
+        """A trainer rebuilt from a checkpoint's own config and seed, then restored."""
+        trainer = cls(task, config_from_dict(d["config"]), seed=int(d["seed"]))
+        trainer.load_state_dict(d)
+        return trainer
+
+
+def actor_policy(actor: GaussianActor, deterministic: bool = True,
+                 generator: torch.Generator | None = None) -> Policy:
+    def act(state: Any, obs: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return actor.act(obs, deterministic, generator).clamp(-1.0, 1.0)
+
+    return act
+
+
+def config_to_dict(cfg: MappoConfig) -> dict[str, Any]:
+    d = asdict(cfg)
+    d["hidden"], d["critic_hidden"] = list(cfg.hidden), list(cfg.critic_hidden)
+    return d
+
+
+def config_from_dict(d: dict[str, Any]) -> MappoConfig:
+    d = dict(d)
+    d["hidden"], d["critic_hidden"] = tuple(d["hidden"]), tuple(d["critic_hidden"])
+    return MappoConfig(**d)

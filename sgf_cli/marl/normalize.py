@@ -1,0 +1,53 @@
+"""Running mean and variance as module buffers, so normalisation travels with the weights.
+
+An actor that carries its observation normaliser takes raw observations: the exported policy and
+the deployed one need no separate statistics file.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class RunningNorm(nn.Module):
+    """Mean/variance over everything seen so far (Chan et al.'s parallel merge).
+
+    Before the first update it is the identity (mean 0, variance 1). `clip` bounds the normalised
+    value; 0 turns clipping off (as for the value normaliser).
+    """
+
+    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8):
+        super().__init__()
+        self.clip, self.eps = float(clip), float(eps)
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Merge a batch [..., dim] into the statistics."""
+        x = x.reshape(-1, self.mean.shape[0]).double()
+        b = x.shape[0]
+        if b == 0:
+            return
+        bm, bv = x.mean(0), x.var(0, unbiased=False)
+        n = self.count
+        tot = n + b
+        delta = bm - self.mean.double()
+        mean = self.mean.double() + delta * (b / tot)
+        m2 = self.var.double() * n + bv * b + delta.square() * (n * b / tot)
+        self.mean.copy_(mean.float())
+        self.var.copy_((m2 / tot).float())
+        self.count.fill_(float(tot))
+
+    @property
+    def std(self) -> torch.Tensor:
+        return (self.var + self.eps).sqrt()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = (x - self.mean) / self.std
+        return y.clamp(-self.clip, self.clip) if self.clip > 0 else y
+
+    def denormalize(self, y: torch.Tensor) -> torch.Tensor:
+        return y * self.std + self.mean

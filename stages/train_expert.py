@@ -1,0 +1,301 @@
+"""`sgf train-expert`: an expert for a task, trained with MAPPO on the true reward or scripted.
+
+Outputs in DIR (written as a whole: a failed run leaves an earlier DIR untouched):
+  policy.pt            the actor (sgf_cli.marl.policy format); or expert.json for a scripted expert
+  checkpoint.pt        everything to resume or extend the run
+  metrics.json         final evaluation beside the scripted and random policies
+  learning_curve.png   training return per iteration, with the scripted and random levels
+  dvclive/             per-iteration metrics (return, losses, entropy, steps/s)
+  config.json          the task and the train_expert parameters
+
+While training, everything lives in DIR.partial, where a checkpoint is written atomically every
+`checkpoint_every` iterations; a killed run leaves it there, and `--resume` continues from it
+(or, without one, extends a finished DIR from DIR/checkpoint.pt). The last step swaps DIR.partial
+into DIR.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+import typer
+
+from sgf_cli import __version__
+from sgf_cli.config import TaskConfig, TrainExpertConfig, make_task
+from sgf_cli.envs import Task
+from sgf_cli.errors import SgfError
+from sgf_cli.evaluation.rollout import Policy, random_policy, rollout, scripted_policy
+from sgf_cli.marl import Mappo, MappoConfig
+from sgf_cli.marl.policy import read_torch_file, save_policy
+from stages.io import atomic_dir, atomic_file, write_json
+from stages.policies import SCRIPTED_KIND
+
+CHECKPOINT_FORMAT = "sgf-train-expert/1"
+EXPERTS = ("auto", "mappo", "scripted")
+DEFAULT_EXPERT = {"vicsek": "scripted"}  # the Vicsek rule is the expert (DESIGN §3.4); the others train
+# Parameters that may change when a run is resumed: they do not alter what one iteration computes.
+RESUMABLE = {"iterations", "checkpoint_every", "eval_episodes", "eval_seed", "expert"}
+CURVE_KEYS = ("episode_return", "policy_loss", "value_loss", "entropy", "action_std", "approx_kl", "clip_frac",
+              "explained_variance", "capture_rate", "agent_steps_per_s", "env_steps_per_s")
+
+
+def mappo_config(cfg: TrainExpertConfig) -> MappoConfig:
+    try:
+        return MappoConfig(
+            num_envs=cfg.num_envs, rollout_steps=cfg.rollout_steps, epochs=cfg.epochs, minibatches=cfg.minibatches,
+            lr=cfg.lr, critic_lr=cfg.critic_lr, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip=cfg.clip,
+            value_clip=cfg.value_clip, entropy_coef=cfg.entropy_coef, max_grad_norm=cfg.max_grad_norm,
+            hidden=(cfg.hidden,) * cfg.layers, critic_hidden=(cfg.critic_hidden,) * cfg.layers,
+            log_std_init=cfg.log_std_init)
+    except ValueError as e:
+        raise SgfError(f"train_expert.{e}") from None
+
+
+def which_expert(cfg: TrainExpertConfig, task: Task) -> str:
+    if cfg.expert not in EXPERTS:
+        raise SgfError(f"train_expert.expert: unknown expert {cfg.expert!r}; choose one of {', '.join(EXPERTS)}")
+    return DEFAULT_EXPERT.get(task.name, "mappo") if cfg.expert == "auto" else cfg.expert
+
+
+def run(task_cfg: TaskConfig, cfg: TrainExpertConfig, out: Path, resume: bool = False) -> dict[str, Any]:
+    task = make_task(task_cfg)
+    expert = which_expert(cfg, task)
+    for name in ("iterations", "checkpoint_every", "eval_episodes"):
+        if getattr(cfg, name) < 1:
+            raise SgfError(f"train_expert.{name}: must be at least 1, got {getattr(cfg, name)}")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise SgfError(f"out: {out} exists and is not a folder")
+    if expert == "scripted":
+        if resume:
+            raise SgfError("resume: a scripted expert has nothing to resume")
+        return _scripted(task, cfg, out)
+    return _train(task, cfg, mappo_config(cfg), out, resume)
+
+
+# -- scripted ------------------------------------------------------------------------------------
+
+
+def _scripted(task: Task, cfg: TrainExpertConfig, out: Path) -> dict[str, Any]:
+    typer.echo(f"{task.name} N={task.n_agents}: the expert is the task's scripted rule; evaluating it", err=True)
+    metrics = _metrics(task, cfg, None, expert="scripted")
+    with atomic_dir(out) as tmp:
+        write_json(tmp / "expert.json", {"kind": SCRIPTED_KIND, "task": {"name": task.name, **task.params()},
+                                         "sgf_version": __version__})
+        write_json(tmp / "metrics.json", metrics)
+        write_json(tmp / "config.json", _config_json(task, cfg))
+    _echo_summary(task, metrics, out)
+    return metrics
+
+
+# -- MAPPO ---------------------------------------------------------------------------------------
+
+
+def partial_dir(out: Path) -> Path:
+    """Where an unfinished run keeps its checkpoints."""
+    return out.with_name(out.name + ".partial")
+
+
+def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, resume: bool) -> dict[str, Any]:
+    work = partial_dir(out)
+    if resume:
+        trainer, source = _resume(task, cfg, mcfg, out, work)
+        if source.parent != work:  # extending a finished run: start a fresh working folder from it
+            shutil.rmtree(work, ignore_errors=True)
+        typer.echo(f"resuming from {source} at iteration {trainer.iteration}", err=True)
+    else:
+        if work.exists():
+            typer.echo(f"discarding the unfinished run in {work} (use --resume to continue one)", err=True)
+            shutil.rmtree(work)
+        trainer = Mappo(task, mcfg, seed=cfg.seed)
+    work.mkdir(parents=True, exist_ok=True)
+    write_json(work / "config.json", _config_json(task, cfg))
+    live = _live(work, trainer.history)
+    try:
+        _loop(trainer, cfg, work, live)
+        _save_checkpoint(trainer, cfg, work)
+        metrics = _metrics(task, cfg, trainer, expert="mappo")
+        save_meta = {"trainer": "mappo", "iteration": trainer.iteration, "env_steps": trainer.env_steps,
+                     "seed": cfg.seed, "sgf_version": __version__, "eval": metrics["eval"]["mappo"]}
+        with atomic_file(work / "policy.pt") as tmp:
+            save_policy(tmp, trainer.actor, task, save_meta)
+        write_json(work / "metrics.json", metrics)
+        _learning_curve(trainer.history, metrics, work / "learning_curve.png", task)
+    finally:
+        if live is not None:
+            live.end()
+    with atomic_dir(out) as tmp:
+        for entry in work.iterdir():
+            os.replace(entry, tmp / entry.name)
+    shutil.rmtree(work, ignore_errors=True)
+    _echo_summary(task, metrics, out)
+    return metrics
+
+
+def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, work: Path) -> tuple[Mappo, Path]:
+    candidates = [work / "checkpoint.pt", out / "checkpoint.pt"]
+    source = next((c for c in candidates if c.is_file()), None)
+    if source is None:
+        raise SgfError(f"resume: no checkpoint to resume in {out} (looked for {candidates[0]} and {candidates[1]})")
+    ckpt = read_torch_file(source, "resume")
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT or not isinstance(ckpt.get("trainer"),
+                                                                                                dict):
+        raise SgfError(f"resume: {source} is not an sgf train-expert checkpoint")
+    saved_task = ckpt.get("task", {})
+    mine = {"name": task.name, **task.params()}
+    for key in sorted(set(saved_task) | set(mine)):
+        if saved_task.get(key) != mine.get(key):
+            raise SgfError(f"resume: task.{key} is {mine.get(key)!r}, the checkpoint's {saved_task.get(key)!r}")
+    saved_cfg = ckpt.get("train_expert", {})
+    now = dataclasses.asdict(cfg)
+    for key in sorted(now):
+        if key not in RESUMABLE and saved_cfg.get(key) != now[key]:
+            raise SgfError(f"resume: train_expert.{key} is {now[key]!r}, the checkpoint's {saved_cfg.get(key)!r}")
+    try:
+        trainer = Mappo.from_state_dict(task, ckpt["trainer"])
+    except (KeyError, ValueError, RuntimeError, TypeError) as e:
+        raise SgfError(f"resume: {source} does not restore ({str(e).splitlines()[0][:120]})") from None
+    if dataclasses.asdict(trainer.cfg) != dataclasses.asdict(mcfg):
+        raise SgfError(f"resume: {source} holds a trainer of another configuration")
+    if trainer.iteration >= cfg.iterations:
+        raise SgfError(f"resume: {source} is at iteration {trainer.iteration} already; ask for more "
+                       f"--iterations than that")
+    return trainer, source
+
+
+def _loop(trainer: Mappo, cfg: TrainExpertConfig, work: Path, live: Any) -> None:
+    from tqdm import tqdm
+
+    bar = tqdm(total=cfg.iterations, initial=trainer.iteration, desc=f"mappo {trainer.task.name}", unit="it",
+               file=sys.stderr, dynamic_ncols=True)
+    try:
+        while trainer.iteration < cfg.iterations:
+            stats = trainer.train_iteration()
+            _log_live(live, stats)
+            bar.update(1)
+            bar.set_postfix({"return": f"{stats['episode_return']:.1f}",
+                             "steps/s": f"{stats['agent_steps_per_s']:.0f}"}, refresh=False)
+            if trainer.iteration % cfg.checkpoint_every == 0:
+                _save_checkpoint(trainer, cfg, work)
+    finally:
+        bar.close()
+
+
+def _save_checkpoint(trainer: Mappo, cfg: TrainExpertConfig, work: Path) -> None:
+    """checkpoint.pt: {"format", "task", "train_expert": the config, "trainer": Mappo.state_dict()}."""
+    with atomic_file(work / "checkpoint.pt") as tmp:
+        torch.save({"format": CHECKPOINT_FORMAT, "task": {"name": trainer.task.name, **trainer.task.params()},
+                    "train_expert": dataclasses.asdict(cfg), "trainer": trainer.state_dict()}, tmp)
+
+
+# -- logging and figures -------------------------------------------------------------------------
+
+
+def _live(work: Path, history: list[dict[str, float]]) -> Any:
+    """A dvclive logger in work/dvclive, refilled from the checkpoint's history on resume (so the
+    log matches the weights even if the killed run logged further than its last checkpoint)."""
+    import logging
+
+    logging.getLogger("dvclive").setLevel(logging.ERROR)
+    from dvclive import Live
+
+    shutil.rmtree(work / "dvclive", ignore_errors=True)
+    live = Live(str(work / "dvclive"), save_dvc_exp=False, dvcyaml=None)
+    for stats in history:
+        _log_live(live, stats)
+    return live
+
+
+def _log_live(live: Any, stats: dict[str, float]) -> None:
+    for key in CURVE_KEYS:
+        v = stats.get(key)
+        if v is not None and math.isfinite(v):
+            live.log_metric(f"train/{key}", float(v))
+    live.next_step()
+
+
+def _learning_curve(history: list[dict[str, float]], metrics: dict, path: Path, task: Task) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [h["env_steps"] for h in history]
+    rets = [h["episode_return"] for h in history]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    ax.plot(steps, rets, label="MAPPO (training episodes)", color="C0")
+    for name, color in (("scripted", "C2"), ("random", "C3")):
+        ax.axhline(metrics["eval"][name]["return_mean"], ls="--", color=color, label=f"{name} (eval)")
+    ax.axhline(metrics["eval"]["mappo"]["return_mean"], ls=":", color="C0", label="MAPPO (eval, mean action)")
+    ax.set_xlabel("env steps (all worlds)")
+    ax.set_ylabel("episode return")
+    ax.set_title(f"{task.name}, N = {task.n_agents}")
+    ax.legend(fontsize=8)
+    for key, color in (("policy_loss", "C0"), ("value_loss", "C1"), ("entropy", "C2")):
+        ax2.plot(steps, [h[key] for h in history], label=key, color=color)
+    ax2.set_xlabel("env steps (all worlds)")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+
+
+# -- evaluation ----------------------------------------------------------------------------------
+
+
+def _metrics(task: Task, cfg: TrainExpertConfig, trainer: Mappo | None, expert: str) -> dict[str, Any]:
+    gen = torch.Generator().manual_seed(cfg.eval_seed + 1)
+    policies: dict[str, Policy] = {}
+    if trainer is not None:
+        policies["mappo"] = trainer.policy(deterministic=True)
+    policies["scripted"] = scripted_policy(task, gen)
+    policies["random"] = random_policy(task, gen)
+    ev = {name: rollout(task, pol, cfg.eval_episodes, seed=cfg.eval_seed).summary() for name, pol in policies.items()}
+    if task.name == "pursuit":
+        for s in ev.values():
+            s["capture_rate"] = s["terminated_rate"]
+    best = ev.get("mappo", ev["scripted"])
+    spread = ev["scripted"]["return_mean"] - ev["random"]["return_mean"]
+    out: dict[str, Any] = {
+        "task": task.name, "n_agents": task.n_agents, "expert": expert,
+        "return_mean": best["return_mean"], "return_std": best["return_std"],
+        "score_vs_scripted": (best["return_mean"] - ev["random"]["return_mean"]) / spread if spread else math.nan,
+        "eval": ev, "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed,
+    }
+    if task.name == "pursuit":
+        out["capture_rate"] = best["capture_rate"]
+    if trainer is not None:
+        wall = sum(h.get("collect_s", 0.0) + h.get("update_s", 0.0) for h in trainer.history)
+        out.update(iterations=trainer.iteration, env_steps=trainer.env_steps, train_wall_s=wall,
+                   env_steps_per_s=trainer.env_steps / wall if wall else math.nan,
+                   agent_steps_per_s=trainer.env_steps * task.n_agents / wall if wall else math.nan)
+    return out
+
+
+def _config_json(task: Task, cfg: TrainExpertConfig) -> dict[str, Any]:
+    return {"task": {"name": task.name, **task.params()}, "train_expert": dataclasses.asdict(cfg),
+            "sgf_version": __version__}
+
+
+def _echo_summary(task: Task, metrics: dict, out: Path) -> None:
+    ev = metrics["eval"]
+    parts = []
+    for name, s in ev.items():
+        part = f"{name} {s['return_mean']:.2f} ± {s['return_std']:.2f}"
+        if task.name == "pursuit":
+            part += f" (captured {100 * s['capture_rate']:.0f}%)"
+        parts.append(part)
+    typer.echo(f"{task.name} N={task.n_agents} over {metrics['eval_episodes']} episodes: " + "; ".join(parts))
+    if "train_wall_s" in metrics:
+        typer.echo(f"trained {metrics['iterations']} iterations, {metrics['env_steps']} env steps in "
+                   f"{metrics['train_wall_s']:.0f} s ({metrics['agent_steps_per_s']:.0f} agent-steps/s); wrote {out}")
+    else:
+        typer.echo(f"wrote {out}")

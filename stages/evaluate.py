@@ -89,7 +89,7 @@ def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out
                        random_capture_rate=rand["terminated_rate"])
 
     # The paper's reward landscape: one agent's learned reward over its actions, at a held-out expert state.
-    row = int(min(len(ex_demos) - 1, task.horizon // 4))
+    row = int(min(len(ex_demos) - 1, 10))  # early in an episode, while the agents are still apart
     state = task.state_from_vector(ex_demos.state[row : row + 1], ex_demos.step[row : row + 1].long())
     axis, land = reward_landscape(disc, task, state, 0, ex_demos.action[row : row + 1].clone())
     label = f"{info.get('algo')} {info.get('variant')} M={info.get('demos')}"

@@ -146,4 +146,4 @@ sweep:
   backend: local                      # local (a process pool) | ray
   jobs: 0                             # cells at once; 0: the machine's cores (local) or the cluster's CPUs (ray)
   address: ""                         # ray: an existing cluster (e.g. ray://host:10001 or host:6379); empty: a local Ray
-  threads: 0                          # torch threads per cell; 0: cores / jobs
+  threads: 1                          # torch threads per job (small tensors: one is fastest, and jobs fill the cores)

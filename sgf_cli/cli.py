@@ -462,8 +462,7 @@ def sweep(
         "(sweep.address).")] = None,
     jobs: Annotated[int | None, typer.Option("-j", "--jobs", help="Jobs at once; 0: the cores (local) or the "
                                              "cluster's CPUs / threads (ray) (sweep.jobs).")] = None,
-    threads: Annotated[int | None, typer.Option(help="torch threads per job; 0: cores / jobs (sweep.threads).")] = (
-        None),
+    threads: Annotated[int | None, typer.Option(help="torch threads per job (sweep.threads).")] = None,
     paper: Annotated[bool, typer.Option("--paper", help="Add the paper's full grid (paper.extent=[full]).")] = False,
     match: Annotated[str | None, typer.Option(help="Only cells whose id contains this text, e.g. 'ma-airl-sad'.")] = (
         None),

@@ -207,13 +207,15 @@ class SweepConfig:
     backend: str = "local"  # local (a process pool) | ray
     jobs: int = 0  # cells at once; 0: the machine's cores (local) or the cluster's CPUs (ray)
     address: str = ""  # ray: an existing cluster (e.g. ray://host:10001 or host:6379); empty: a local Ray
-    threads: int = 0  # torch threads per cell; 0: cores / jobs
+    threads: int = 1  # torch threads per job (small tensors: one is fastest, and jobs fill the cores)
 
     def __post_init__(self) -> None:
         if self.backend not in ("local", "ray"):
             raise SgfError(f"sweep.backend: unknown {self.backend!r}; known: local, ray")
-        if self.jobs < 0 or self.threads < 0:
-            raise SgfError("sweep.jobs, sweep.threads: must be >= 0")
+        if self.jobs < 0:
+            raise SgfError(f"sweep.jobs: must be >= 0, got {self.jobs}")
+        if self.threads < 1:
+            raise SgfError(f"sweep.threads: must be >= 1, got {self.threads}")
 
 
 T = TypeVar("T")

@@ -265,7 +265,7 @@ def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig
         typer.echo(f"sweep: all {len(done)} cells complete")
         return result
     jobs = cfg.jobs or (cores if cfg.backend == "local" else 0)
-    threads = cfg.threads or max(1, cores // max(1, jobs or cores))
+    threads = cfg.threads
     for j in todo:
         clear_cell(j.cell)
     backend = _Local(jobs, threads) if cfg.backend == "local" else _Ray(cfg.address, jobs, threads)

@@ -426,6 +426,24 @@ def record(
     stage.run(_task_cfg(params, set_, task, n_agents), cfg, duration, out, smooth)
 
 
+@bench_app.command("deploy")
+def bench_deploy(
+    robots: Annotated[int, typer.Option(help="Rendezvous robots.")] = 20,
+    rate: Annotated[float, typer.Option(help="Command rate, Hz.")] = 20.0,
+    seconds: Annotated[float, typer.Option(help="Seconds of loop to time (virtual time on the sim backend).")] = 10.0,
+    policy: Annotated[str, typer.Option(help="mlp (an untrained 2x64 actor on onnxruntime) | scripted | an export "
+                                        "folder.")] = "mlp",
+    backend: Annotated[str, typer.Option(help="sim (in-process) | standin (spawns sgf standin, publishes over "
+                                         "roslibpy in real time).")] = "sim",
+    out: Annotated[Path | None, typer.Option(help="Also write the table as JSON here.")] = None,
+) -> None:
+    """Per-tick cost of the deploy loop (sense, observe, ONNX policy, safety filter + kinematic map,
+    publish) against the command period."""
+    from stages import deploy as stage
+
+    stage.run_bench(robots, rate, seconds, policy, backend, out)
+
+
 # --- the grid: one cell, a sweep of them, the report (issue 5) -------------------------------------
 
 

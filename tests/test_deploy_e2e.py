@@ -80,3 +80,27 @@ def test_sigterm_stops_every_robot_within_0_3_s(tmp_path, export):
         assert c[-1, 0] >= t_kill  # the zeros answer the signal
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert not m["completed"] and "SIGTERM" in m["reason"]
+
+
+def test_operator_estop_stops_every_robot(tmp_path, export):
+    from websockets.sync.client import connect
+
+    standin = Standin(tmp_path, "--robots", "5", "--seed", "6")
+    try:
+        proc, err = start(_deploy_args(standin.url, export, tmp_path / "run", 30), tmp_path, "deploy")
+        wait_for(err, "preflight passed", proc)
+        time.sleep(1.0)
+        with connect(standin.url) as ws:  # an operator's console on the same bridge
+            ws.send(json.dumps({"op": "advertise", "topic": "/sgf/estop", "type": "std_msgs/Bool"}))
+            t_stop = time.time()
+            ws.send(json.dumps({"op": "publish", "topic": "/sgf/estop", "msg": {"data": True}}))
+            rc = proc.wait(60)
+        t_exit = time.time()
+        truth = standin.stop()
+    finally:
+        standin.kill()
+    assert rc == 2 and "e-stop on /sgf/estop" in err.read_text()
+    _assert_zero_at_the_end(truth, t_exit)
+    for c in commands_by_robot(truth).values():
+        moving = c[np.abs(c[:, 1:]).sum(-1) > 0]
+        assert moving[-1, 0] < t_stop + 0.3

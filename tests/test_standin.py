@@ -104,3 +104,26 @@ def test_bad_messages_do_not_break_the_server(standin):
         assert abs(rep["values"]["time"]["secs"] - time.time()) < 5
     truth = standin.stop()
     assert math.isnan(truth["commands"][0][2]) and truth["final_commands"][1] == [0.0, 0.0, 0.0]
+
+
+def test_the_prey_runs_the_evader_rule_once_the_hunt_starts(tmp_path):
+    s = Standin(tmp_path, "--robots", "3", "--task", "pursuit", "--seed", "2", name="pursuit")
+    try:
+        with connect(s.url) as ws:
+            topic = "/vrpn_client_node/limo3/pose"
+            ws.send(json.dumps({"op": "subscribe", "topic": topic}))
+            p0 = _poses(ws, topic, 1)[0]
+            time.sleep(0.5)
+            p1 = _pose_after(ws, topic, time.time())
+            assert math.hypot(p1.x - p0.x, p1.y - p0.y) < 0.01  # the prey waits for the hunt
+            ws.send(json.dumps({"op": "publish", "topic": "/limo1/cmd_vel", "msg": twist_msg(0.1, 0.0, 0.0)}))
+            t0 = time.time()
+            time.sleep(1.0)
+            p2 = _pose_after(ws, topic, t0 + 1.0)
+            ws.send(json.dumps({"op": "publish", "topic": "/limo1/cmd_vel", "msg": twist_msg(0.0, 0.0, 0.0)}))
+        truth = s.stop()
+    finally:
+        s.kill()
+    moved = math.hypot(p2.x - p1.x, p2.y - p1.y)
+    assert 0.2 < moved < 0.7  # 15 task units/s at 25 units/m is 0.6 m/s (less where it meets the arena edge)
+    assert all(int(c[1]) == 0 for c in truth["commands"])

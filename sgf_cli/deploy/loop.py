@@ -114,7 +114,7 @@ class FleetView:
         self.commanded = backend.commanded.copy()
         self.diff = np.array([rb.drive == "differential" for rb in config.robots]) & self.commanded
         lim = config.limits
-        self.watchdog = Watchdog(r, lim.pose_timeout, lim.max_jump_speed, lim.max_yaw_rate)
+        self.watchdog = Watchdog(r, lim.pose_timeout, lim.max_jump_speed, lim.max_yaw_rate, self.commanded.copy())
         self.vfilter = VelocityFilter(r, config.velocity_filter)
         self.period = 1.0 / config.rate
         self.events: list[dict] = []
@@ -204,25 +204,27 @@ class FleetView:
         cmd = self.backend.zero()
         cmd[test, 0] = opts.nudge_speed
         t0 = self.clock.now()
-        samples: list[tuple[float, np.ndarray]] = []
+        # (arrival time of each robot's latest accepted pose - t0 [R], centres [R, 2]) after every tick
+        samples: list[tuple[np.ndarray, np.ndarray]] = []
         while self.clock.now() < t0 + opts.nudge_time:
             self.backend.publish(cmd)
             self.clock.sleep(self.period)
             s = self.sense()
-            samples.append((self.clock.now() - t0, s.q.copy()))
+            samples.append((self.watchdog.advanced - t0, s.q.copy()))
         settle = self.clock.now() + 0.4
         while self.clock.now() < settle:
             self.backend.publish(self.backend.zero())
             self.clock.sleep(self.period)
             s = self.sense()
-            samples.append((self.clock.now() - t0, s.q.copy()))
+            samples.append((self.watchdog.advanced - t0, s.q.copy()))
         for i in test:
             d = samples[-1][1][i] - s0.q[i]
             moved = float(np.linalg.norm(d))
             err = float(wrap(math.atan2(d[1], d[0]) - s0.theta[i])) if moved > 0 else math.nan
             u = np.array([math.cos(s0.theta[i]), math.sin(s0.theta[i])]) * (1 if abs(err) < math.pi / 2 else -1)
-            lat = [t - (float((q[i] - s0.q[i]) @ u) / opts.nudge_speed) for t, q in samples
-                   if t <= opts.nudge_time and float((q[i] - s0.q[i]) @ u) > 0.003]
+            # A base that answers after L moves s(t) = speed (t - L): each pose gives L = t - s/speed.
+            lat = [t[i] - (float((q[i] - s0.q[i]) @ u) / opts.nudge_speed) for t, q in samples
+                   if t[i] <= opts.nudge_time and float((q[i] - s0.q[i]) @ u) > 0.003]
             latency = float(np.median(lat)) if lat else math.nan
             row = {"robot": self.names[i], "moved_m": round(moved, 4), "heading_error_deg": round(math.degrees(err), 1)
                    if moved > 0 else None, "latency_s": round(latency, 4) if lat else None}

@@ -65,14 +65,19 @@ class Watchdog:
 
     A pose is new when its stamp advanced; NaN, a stamp going backwards, or a move faster than the
     fleet can go (a marker swap, a yaw flipped by pi) is rejected. A robot whose stamp has not advanced
-    for `timeout` -- frozen, dropped or rejected -- is stale and must be stopped."""
+    for `timeout` -- frozen, dropped or rejected -- is stale and must be stopped. Robots we do not command
+    (a prey) keep moving while stale and their yaw is not used: for them only positions are checked,
+    against the whole time since the last accepted pose."""
 
     n: int
     timeout: float
     max_jump_speed: float
     max_yaw_rate: float
+    commanded: np.ndarray | None = None  # [n] bool; None: all
 
     def __post_init__(self) -> None:
+        if self.commanded is None:
+            self.commanded = np.ones(self.n, dtype=bool)
         self.last: list[Pose | None] = [None] * self.n
         self.advanced = np.full(self.n, -np.inf)
         self.reason: list[str] = [""] * self.n
@@ -88,7 +93,7 @@ class Watchdog:
             return False
         if pose.stamp == self._rejected_stamp[i]:
             return False
-        why = self._implausible(last, pose)
+        why = self._implausible(last, pose, bool(self.commanded[i]))
         if why:
             self.rejected[i] += 1
             self._rejected_stamp[i] = pose.stamp
@@ -98,7 +103,7 @@ class Watchdog:
         self.advanced[i] = now
         return True
 
-    def _implausible(self, last: Pose | None, pose: Pose) -> str:
+    def _implausible(self, last: Pose | None, pose: Pose, commanded: bool = True) -> str:
         if not pose.finite:
             return "pose is not finite (NaN)"
         if last is None:
@@ -108,10 +113,12 @@ class Watchdog:
             return f"pose stamp went backwards by {-dt:.3f} s"
         # A robot without fresh poses is stopped, so it cannot have gone far since: the allowance stops
         # growing at the timeout (else a persistently flipped yaw would pass once enough time went by).
-        dt = min(max(dt, 1e-3), self.timeout)
+        dt = min(max(dt, 1e-3), self.timeout) if commanded else max(dt, 1e-3)
         jump = math.hypot(pose.x - last.x, pose.y - last.y)
         if jump / dt > self.max_jump_speed:
             return f"pose jumped {jump:.2f} m in {dt:.3f} s"
+        if not commanded:
+            return ""
         turn = abs(float(wrap(pose.yaw - last.yaw)))
         if turn / dt > self.max_yaw_rate:
             return f"yaw jumped {math.degrees(turn):.0f} deg in {dt:.3f} s"

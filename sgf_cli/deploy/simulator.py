@@ -178,10 +178,13 @@ class FleetSim:
             lim = self.fleet.half - self.params.evader_margin
             q = np.clip(q + speed * h * self._evader_dir[self.evader], -lim, lim)
             self.xy[self.evader] = self.frame.to_world(q)
+            # A holonomic prey that turns its body towards where it goes, at the bases' turn-rate limit.
             d = self._evader_dir[self.evader]
             moving = np.linalg.norm(d, axis=-1) > 0
-            yaw_arena = np.arctan2(d[:, 1], d[:, 0])
-            self.yaw[self.evader] = np.where(moving, wrap(yaw_arena + self.fleet.rotation), self.yaw[self.evader])
+            want = wrap(np.arctan2(d[:, 1], d[:, 0]) + self.fleet.rotation)
+            w_max = self.params.max_angular * h
+            turn = np.clip(wrap(want - self.yaw[self.evader]), -w_max, w_max)
+            self.yaw[self.evader] = np.where(moving, wrap(self.yaw[self.evader] + turn), self.yaw[self.evader])
 
     def _evader_rule(self) -> None:
         """The pursuit prey's Voronoi rule on the sim-frame positions, re-decided every task step."""

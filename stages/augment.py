@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import resource
 import sys
 import time
@@ -41,7 +40,6 @@ def run(cfg: AugmentConfig, src: str | Path, out: str | Path, expect: TaskConfig
         task.require_symmetry(group, cfg.approximate)
     except TaskParamError as e:
         raise SgfError(f"augment.{e}") from None
-    _one_thread()
     t0 = time.perf_counter()
     demos = read_demos(src, task, augmented=False)
     dropped = sorted(demos.extra)
@@ -79,10 +77,3 @@ def run(cfg: AugmentConfig, src: str | Path, out: str | Path, expect: TaskConfig
 def _peak_rss_mib() -> float:
     kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return kb / (1024 * 1024) if sys.platform == "darwin" else kb / 1024
-
-
-def _one_thread() -> None:
-    """Small batched tensors: one intra-op thread is as fast alone, and on a shared 2-core machine a
-    second one that waits for a busy core made the simulator ~25x slower. OMP_NUM_THREADS overrides."""
-    if "OMP_NUM_THREADS" not in os.environ:
-        torch.set_num_threads(1)

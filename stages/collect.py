@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
-import torch
 import typer
 from tqdm import tqdm
 
@@ -28,7 +26,6 @@ def run(task_cfg: TaskConfig, cfg: CollectConfig, out: str | Path) -> dict:
         raise SgfError(f"collect.episodes: must be at least 1, got {cfg.episodes}")
     if cfg.num_envs < 1:
         raise SgfError(f"collect.num_envs: must be at least 1, got {cfg.num_envs}")
-    _one_thread()
     task = make_task(task_cfg)
     # seed + 1 seeds the rule's noise (or sampling) as `sgf rollout` does, so the episodes are the ones it scores.
     policy = load_policy(cfg.expert, task, deterministic=cfg.deterministic, seed=cfg.seed + 1)
@@ -49,10 +46,3 @@ def run(task_cfg: TaskConfig, cfg: CollectConfig, out: str | Path) -> dict:
         line += f", captured {100 * res['terminated_rate']:.0f}%"
     typer.echo(f"{line}; {time.perf_counter() - t0:.1f} s")
     return {**res, "rows": len(demos), "path": str(out)}
-
-
-def _one_thread() -> None:
-    """Small batched tensors: one intra-op thread is as fast alone, and on a shared 2-core machine a
-    second one that waits for a busy core made the simulator ~25x slower. OMP_NUM_THREADS overrides."""
-    if "OMP_NUM_THREADS" not in os.environ:
-        torch.set_num_threads(1)

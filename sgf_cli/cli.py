@@ -78,8 +78,12 @@ def bench_envs(
     batches: Annotated[str, typer.Option(help="Comma-separated batch sizes B.")] = "1,64,1024",
     seconds: Annotated[float, typer.Option(help="Time budget per measurement (best of 3 equal rounds).")] = 1.0,
     out: Annotated[Path | None, typer.Option(help="Also write the table as CSV here.")] = None,
-    threads: Annotated[int | None, typer.Option(help="torch intra-op threads (default: torch's own choice).")] = None,
+    threads: Annotated[int, typer.Option(help="torch intra-op threads, 0 for torch's own choice. 1 by default: on a "
+                                              "2-core machine shared with other jobs a second thread stalls every "
+                                              "parallel op.")] = 1,
     keep_memory: Annotated[bool, typer.Option(help="Let glibc keep freed memory (no page faults per tensor).")] = True,
+    clock: Annotated[str, typer.Option(help="wall | cpu: divide by wall time, or by this process's CPU time "
+                                            "(measures the code, not the neighbours, on a shared machine).")] = "wall",
 ) -> None:
     """Agent-steps per second of the batched simulators, with and without a 2x64 MLP policy, beside a
     one-world-at-a-time numpy version of the same dynamics."""
@@ -92,7 +96,7 @@ def bench_envs(
             raise SgfError(f"{name}: expected comma-separated integers, got {text!r}") from None
 
     stage.run_envs([t for t in tasks.split(",") if t], ints("agents", agents), ints("batches", batches), seconds, out,
-                   threads=threads, keep_memory=keep_memory)
+                   threads=threads or None, keep_memory=keep_memory, clock=clock)
 
 
 # --- later stages register below (one command each) --------------------------------------------

@@ -12,7 +12,7 @@ import torch
 import typer
 from tqdm import tqdm
 
-from sgf_cli.bench.envs import EnvSpeed, bench_envs, keep_freed_memory
+from sgf_cli.bench.envs import CLOCKS, EnvSpeed, bench_envs, keep_freed_memory
 from sgf_cli.envs import TASKS
 from sgf_cli.errors import SgfError
 from stages.io import atomic_file
@@ -50,7 +50,7 @@ def target_lines(rows: Sequence[EnvSpeed]) -> list[str]:
 
 
 def _check(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int], seconds: float,
-           threads: int | None) -> None:
+           threads: int | None, clock: str) -> None:
     for t in tasks:
         if t not in TASKS:
             raise SgfError(f"tasks: unknown task {t!r}; choose from {', '.join(sorted(TASKS))}")
@@ -64,19 +64,24 @@ def _check(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int], 
         raise SgfError(f"seconds: must be positive, got {seconds}")
     if threads is not None and threads < 1:
         raise SgfError(f"threads: must be at least 1, got {threads}")
+    if clock not in CLOCKS:
+        raise SgfError(f"clock: choose from {', '.join(CLOCKS)}, got {clock!r}")
 
 
 def run_envs(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int], seconds: float,
-             out: Path | None = None, threads: int | None = None, keep_memory: bool = True) -> list[EnvSpeed]:
-    """Measure, print the table (and the issue's targets), optionally write it as CSV."""
-    _check(tasks, agents, batches, seconds, threads)
+             out: Path | None = None, threads: int | None = 1, keep_memory: bool = True,
+             clock: str = "wall") -> list[EnvSpeed]:
+    """Measure, print the table (and the issue's targets), optionally write it as CSV. threads None
+    leaves torch's own choice."""
+    _check(tasks, agents, batches, seconds, threads, clock)
     if threads is not None:
         torch.set_num_threads(threads)
     kept = keep_freed_memory() if keep_memory else False
     cells = len(tasks) * len(agents) * len(batches)
     with tqdm(total=cells, desc="bench envs", unit="row", file=sys.stderr, leave=False) as bar:
-        rows = bench_envs(tasks, agents, batches, seconds, progress=lambda _: bar.update())
-    typer.echo(f"agent-steps/s; torch {torch.__version__} with {torch.get_num_threads()} threads, numpy "
+        rows = bench_envs(tasks, agents, batches, seconds, progress=lambda _: bar.update(), clock=clock)
+    per = "wall-clock second" if clock == "wall" else "CPU second of this process"
+    typer.echo(f"agent-steps per {per}; torch {torch.__version__} with {torch.get_num_threads()} threads, numpy "
                f"{np.__version__} one world at a time; best of 3 rounds of {seconds / 3:.2f} s; glibc keeps freed "
                f"memory: {'yes' if kept else 'no'}")
     typer.echo(format_table(rows))
@@ -84,10 +89,11 @@ def run_envs(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int]
         typer.echo(line)
     if out is not None:
         with atomic_file(out) as tmp, tmp.open("w", newline="") as f:
-            fields = list(rows[0].as_dict()) + ["threads", "kept_freed_memory"]
+            fields = list(rows[0].as_dict()) + ["threads", "kept_freed_memory", "clock"]
             w = csv.DictWriter(f, fieldnames=fields)
             w.writeheader()
             for r in rows:
-                w.writerow({**r.as_dict(), "threads": torch.get_num_threads(), "kept_freed_memory": kept})
+                w.writerow({**r.as_dict(), "threads": torch.get_num_threads(), "kept_freed_memory": kept,
+                            "clock": clock})
         typer.echo(f"wrote {out}")
     return rows

@@ -106,9 +106,10 @@ def test_numpy_mlp_is_the_torch_mlp():
     assert len(numpy_weights(policy)) == 3 and numpy_weights(policy)[1][0].shape == (64, 64)
 
 
-def test_timed_counts_calls_per_second():
+@pytest.mark.parametrize("clock", ["wall", "cpu"])
+def test_timed_counts_calls_per_second(clock):
     calls = []
-    rate = timed(lambda: calls.append(1), seconds=0.03, rounds=3)
+    rate = timed(lambda: calls.append(sum(range(100))), seconds=0.03, rounds=3, clock=clock)
     assert rate > 0 and len(calls) >= 2 + 3
 
 
@@ -144,16 +145,18 @@ def test_run_envs_prints_and_writes_csv(tmp_path, capsys):
     assert int(table[0]["threads"]) == 1
 
 
-@pytest.mark.parametrize("args, what", [
-    ((["tag"], [5], [1], 1.0), "tasks"),
-    ((["rendezvous"], [1], [1], 1.0), "agents"),
-    ((["rendezvous"], [5], [0], 1.0), "batches"),
-    ((["rendezvous"], [5], [1], 0.0), "seconds"),
+@pytest.mark.parametrize("args, kwargs, what", [
+    ((["tag"], [5], [1], 1.0), {}, "tasks"),
+    ((["rendezvous"], [1], [1], 1.0), {}, "agents"),
+    ((["rendezvous"], [5], [0], 1.0), {}, "batches"),
+    ((["rendezvous"], [5], [1], 0.0), {}, "seconds"),
+    ((["rendezvous"], [5], [1], 1.0), {"threads": 0}, "threads"),
+    ((["rendezvous"], [5], [1], 1.0), {"clock": "sundial"}, "clock"),
 ])
-def test_bad_bench_arguments_name_the_parameter(tmp_path, args, what):
+def test_bad_bench_arguments_name_the_parameter(tmp_path, args, kwargs, what):
     out = tmp_path / "envs.csv"
     with pytest.raises(SgfError, match=f"^{what}:"):
-        run_envs(*args, out=out)
+        run_envs(*args, out=out, **kwargs)
     assert not out.exists()
 
 

@@ -65,27 +65,33 @@ def numpy_weights(policy: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndar
             for m in policy if isinstance(m, torch.nn.Linear)]
 
 
-def timed(step: Callable[[], None], seconds: float, rounds: int = 3, warmup: float = 0.1) -> float:
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
+def timed(step: Callable[[], None], seconds: float, rounds: int = 3, warmup: float = 0.1, clock: str = "wall") -> float:
     """Calls of `step` per second: the best of `rounds` rounds of seconds/rounds each (at least one call
-    per round), after a warm-up of max(warmup * seconds, 2 calls)."""
-    t0, k = time.perf_counter(), 0
-    while k < 2 or time.perf_counter() - t0 < warmup * seconds:
+    per round), after a warm-up of max(warmup * seconds, 2 calls). clock "cpu" divides by this process's
+    CPU time instead of wall time: on a machine shared with other jobs that measures the code rather than
+    the neighbours (with one thread it is the wall rate of an idle core)."""
+    now = CLOCKS[clock]
+    t0, k = now(), 0
+    while k < 2 or now() - t0 < warmup * seconds:
         step()
         k += 1
     best = 0.0
     for _ in range(rounds):
-        t0, k = time.perf_counter(), 0
+        t0, k = now(), 0
         while True:
             step()
             k += 1
-            dt = time.perf_counter() - t0
+            dt = now() - t0
             if dt >= seconds / rounds:
                 break
         best = max(best, k / dt)
     return best
 
 
-def torch_speed(task: Task, batch: int, seconds: float, policy: bool, seed: int = 0, rounds: int = 3) -> float:
+def torch_speed(task: Task, batch: int, seconds: float, policy: bool, seed: int = 0, clock: str = "wall") -> float:
     """Agent-steps/s of VecEnv over `task` with `batch` worlds."""
     env = VecEnv(task, batch, seed)
     mlp = mlp_policy(task.obs_dim, task.act_dim, seed)
@@ -96,10 +102,10 @@ def torch_speed(task: Task, batch: int, seconds: float, policy: bool, seed: int 
         def step() -> None:
             obs[0] = env.step(mlp(obs[0]) if policy else fixed).obs
 
-        return timed(step, seconds, rounds) * batch * task.n_agents
+        return timed(step, seconds, clock=clock) * batch * task.n_agents
 
 
-def numpy_speed(task: Task, batch: int, seconds: float, policy: bool, seed: int = 0, rounds: int = 3) -> float:
+def numpy_speed(task: Task, batch: int, seconds: float, policy: bool, seed: int = 0, clock: str = "wall") -> float:
     """Agent-steps/s of the numpy reference stepping `batch` worlds one at a time."""
     ref = numpy_reference(task)
     weights = numpy_weights(mlp_policy(task.obs_dim, task.act_dim, seed))
@@ -117,27 +123,28 @@ def numpy_speed(task: Task, batch: int, seconds: float, policy: bool, seed: int 
                 o = ref.observe(world)
             worlds[i], obs[i] = world, o
 
-    return timed(step, seconds, rounds) * batch * task.n_agents
+    return timed(step, seconds, clock=clock) * batch * task.n_agents
 
 
-def env_speed(task: str, n_agents: int, batch: int, seconds: float, seed: int = 0) -> EnvSpeed:
+def env_speed(task: str, n_agents: int, batch: int, seconds: float, seed: int = 0, clock: str = "wall") -> EnvSpeed:
     """One row: the four measurements of one task x N x B, side by side."""
     t = get_task(task, n_agents=n_agents)
     return EnvSpeed(task, n_agents, batch,
-                    torch=torch_speed(t, batch, seconds, policy=False, seed=seed),
-                    torch_policy=torch_speed(t, batch, seconds, policy=True, seed=seed),
-                    numpy=numpy_speed(t, batch, seconds, policy=False, seed=seed),
-                    numpy_policy=numpy_speed(t, batch, seconds, policy=True, seed=seed))
+                    torch=torch_speed(t, batch, seconds, policy=False, seed=seed, clock=clock),
+                    torch_policy=torch_speed(t, batch, seconds, policy=True, seed=seed, clock=clock),
+                    numpy=numpy_speed(t, batch, seconds, policy=False, seed=seed, clock=clock),
+                    numpy_policy=numpy_speed(t, batch, seconds, policy=True, seed=seed, clock=clock))
 
 
 def bench_envs(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int], seconds: float,
-               seed: int = 0, progress: Callable[[EnvSpeed], None] | None = None) -> list[EnvSpeed]:
+               seed: int = 0, progress: Callable[[EnvSpeed], None] | None = None,
+               clock: str = "wall") -> list[EnvSpeed]:
     """The table: every task x N x B."""
     rows = []
     for task in tasks:
         for n in agents:
             for b in batches:
-                rows.append(env_speed(task, n, b, seconds, seed))
+                rows.append(env_speed(task, n, b, seconds, seed, clock))
                 if progress is not None:
                     progress(rows[-1])
     return rows

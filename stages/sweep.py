@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from sgf_cli.config import SweepConfig
 from sgf_cli.errors import SgfError
-from stages.cell import CellJob, TeamJob, cell_job, cell_state, clear_cell, expand, team_complete, team_job
+from stages.cell import Cell, CellJob, TeamJob, cell_job, cell_state, clear_cell, expand, team_complete, team_job
 
 WORKER_ENV = {"TQDM_MININTERVAL": "15"}  # cells' own bars go to their logs: a line every 15 s is plenty
 
@@ -238,22 +238,26 @@ class _Ray:
 
 
 def plan(params_file: str | Path | None, sets: list[str] | None, match: Callable[[str], bool] | None = None,
-         force: bool = False) -> tuple[list[TeamJob], list[CellJob], list[CellJob]]:
-    """(teams to make, cells to run, cells already complete) for the params, in the working directory."""
-    teams, cells = expand(params_file, sets)
+         force: bool = False, cells: list[Cell] | None = None) -> tuple[list[TeamJob], list[CellJob], list[CellJob]]:
+    """(teams to make, cells to run, cells already complete) for the params' grid (or the given cells), in
+    the working directory."""
+    if cells is None:
+        cells = expand(params_file, sets)[1]
     cjobs = [cell_job(c, params_file, sets) for c in cells if match is None or match(c.id)]
     todo = [j for j in cjobs if force or cell_state(j) != "complete"]
     done = [j for j in cjobs if j not in todo]
-    needed = {j.cell.team for j in todo}
-    tjobs = [team_job(t, params_file, sets) for t in teams if t in needed and not team_complete(t)]
+    needed = sorted({j.cell.team for j in todo})
+    tjobs = [team_job(t, params_file, sets) for t in needed if not team_complete(t)]
     return tjobs, todo, done
 
 
 def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig,
-        match: Callable[[str], bool] | None = None, force: bool = False, dry_run: bool = False) -> SweepResult:
-    """Every team and cell the params ask for, in the working directory (a project root, as for DVC)."""
+        match: Callable[[str], bool] | None = None, force: bool = False, dry_run: bool = False,
+        cells: list[Cell] | None = None) -> SweepResult:
+    """Every team and cell the params ask for (or the given cells), in the working directory (a project root,
+    as for DVC)."""
     t0 = time.perf_counter()
-    tjobs, todo, done = plan(params_file, sets, match, force)
+    tjobs, todo, done = plan(params_file, sets, match, force, cells)
     result = SweepResult(skipped=[_name(j) for j in done])
     cores = os.cpu_count() or 1
     if dry_run:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import time
 from dataclasses import asdict
@@ -30,7 +29,7 @@ from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_payload
 from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy
-from stages.io import atomic_file, write_json
+from stages.io import atomic_file, replace_dir, write_json
 from stages.tracking import Tracker, plot_curves
 
 VARIANTS = {(False, False): "none", (True, False): "normal", (True, True): "sad", (False, True): "sad-only"}
@@ -157,12 +156,5 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
                 panels=(("true_return", "true return (logged, not trained on)"),
                         ("disc_acc_expert", "disc. accuracy: expert"), ("disc_acc_generated", "disc. accuracy: gen."),
                         ("disc_loss", "L"), ("disc_loss_sym", "L_S")))
-    if out.exists():
-        old = out.with_name(out.name + ".old")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(out, old)
-        os.replace(work, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(work, out)
+    replace_dir(work, out)
     return summary

@@ -199,8 +199,8 @@ def run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: str | Path, f
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         backend.close()
-        metrics = {**ctl.metrics(result), **info, "n_robots": len(fleet.robots), "n_agents": len(fleet.agents),
-                   "backend": cfg.backend, "url": cfg.url if cfg.backend == "rosbridge" else None}
+        metrics = {**ctl.metrics(result), **info, "backend": cfg.backend,
+                   "url": cfg.url if cfg.backend == "rosbridge" else None}
         out = Path(out)
         if len(result.log):
             meta = {"task": task, "fleet": fleet.to_dict(), "policy": info, "preflight": result.preflight}
@@ -356,9 +356,11 @@ def run_bench(robots: int = 20, rate: float = 20.0, seconds: float = 10.0, polic
         raise SgfError(f"bench deploy: the loop did not run ({result.reason})")
     period_ms = 1000.0 / rate
     table = {}
-    for ph in PHASES:
-        x = np.asarray(result.log.rows[ph]) * 1000.0
-        x = x[1:] if len(x) > 1 else x  # the first tick pays onnxruntime's warm-up
+    policy_tick = np.asarray(result.log.rows["policy_step"], dtype=bool)
+    policy_tick[0] = False  # the first tick pays onnxruntime's warm-up
+    for ph in PHASES + ("t_compute@policy",):
+        name, only_policy = ph.split("@")[0], ph in ("t_observe", "t_policy", "t_compute@policy")
+        x = np.asarray(result.log.rows[name])[policy_tick if only_policy else slice(1, None)] * 1000.0
         table[ph] = {"mean": float(x.mean()), "p50": float(np.median(x)), "p99": float(np.percentile(x, 99)),
                      "max": float(x.max())}
     res = {"robots": robots, "rate_hz": rate, "period_ms": period_ms, "ticks": len(result.log), "backend": backend,
@@ -366,9 +368,13 @@ def run_bench(robots: int = 20, rate: float = 20.0, seconds: float = 10.0, polic
            "late_ticks": int((np.asarray(result.log.rows["late"]) > 0.5 / rate).sum())}
     typer.echo(f"deploy loop, {robots} robots at {rate:g} Hz ({period_ms:.0f} ms period), {backend} backend, "
                f"policy {policy}, {len(result.log)} ticks")
-    typer.echo(f"{'phase':<10} {'mean ms':>8} {'p50':>8} {'p99':>8} {'max':>8}")
+    typer.echo(f"{'phase':<22} {'mean ms':>8} {'p50':>8} {'p99':>8} {'max':>8}")
+    labels = {"t_sense": "sense (poses, filter)", "t_observe": "observe*", "t_policy": "policy (onnxruntime)*",
+              "t_safety": "safety + kinematics", "t_publish": "publish", "t_compute": "whole tick",
+              "t_compute@policy": "whole tick*"}
     for ph, st in table.items():
-        typer.echo(f"{ph[2:]:<10} {st['mean']:>8.3f} {st['p50']:>8.3f} {st['p99']:>8.3f} {st['max']:>8.3f}")
+        typer.echo(f"{labels[ph]:<22} {st['mean']:>8.3f} {st['p50']:>8.3f} {st['p99']:>8.3f} {st['max']:>8.3f}")
+    typer.echo(f"* on the ticks that run the policy (every {round(rate * task['dt'])} ticks at dt = {task['dt']:g} s)")
     typer.echo(f"compute per tick: {100 * table['t_compute']['mean'] / period_ms:.1f}% of the period on average, "
                f"{100 * table['t_compute']['p99'] / period_ms:.1f}% at p99; late ticks {res['late_ticks']}")
     if out is not None:

@@ -383,7 +383,7 @@ class Controller(FleetView):
     def metrics(self, result: RunResult) -> dict[str, Any]:
         log = result.log
         out: dict[str, Any] = {"task": self.task["name"], "policy": self.policy_name,
-                               "robots": len(self.names), "agents": len(self.agents), "completed": result.completed,
+                               "n_robots": len(self.names), "n_agents": len(self.agents), "completed": result.completed,
                                "reason": result.reason, "armed": self.options.armed, "rate_hz": self.config.rate,
                                "scale": self.scale, "ticks": len(log), "events": result.events,
                                "final_zeros_confirmed": result.stopped_confirmed, "preflight": result.preflight}

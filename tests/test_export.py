@@ -79,8 +79,9 @@ def test_vicsek_cannot_be_exported():
         export_policy(_actor(task), task, "x" * 64)
 
 
-def _sgf(*args, timeout=120):
-    return subprocess.run([*SGF, *args], capture_output=True, text=True, env=ENV, timeout=timeout)
+def _sgf(*args, cwd, timeout=120):
+    """`sgf ARGS` where no params.yaml applies (the task config is then the defaults: rendezvous, N = 5)."""
+    return subprocess.run([*SGF, *args], capture_output=True, text=True, env=ENV, timeout=timeout, cwd=cwd)
 
 
 def test_export_and_deploy_commands(tmp_path):
@@ -90,7 +91,8 @@ def test_export_and_deploy_commands(tmp_path):
     actor = _actor(task)
     (tmp_path / "expert").mkdir()
     save_policy(tmp_path / "expert" / "policy.pt", actor, task, {"algo": "ma-airl", "variant": "sad"})
-    r = _sgf("export", "--policy", str(tmp_path / "expert"), "--out", str(tmp_path / "export"), "--pairs", "5")
+    r = _sgf("export", "--policy", str(tmp_path / "expert"), "--out", str(tmp_path / "export"), "--pairs", "5",
+             cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     spec = json.loads((tmp_path / "export" / "policy.json").read_text())
     assert len(spec["pairs"]["state"]) == 5 and spec["source"]["meta"]["algo"] == "ma-airl"
@@ -104,15 +106,15 @@ def test_export_and_deploy_commands(tmp_path):
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["completed"] and m["n_agents"] == 3 and m["algo"] == "ma-airl" and m["variant"] == "sad"
     r = _sgf("deploy", "--backend", "sim", "--policy", str(tmp_path / "export"), "--duration", "1", "--out",
-             str(tmp_path / "run2"))
-    assert r.returncode == 2 and "policy.json is for rendezvous with 3 agents" in r.stderr  # params.yaml: N = 5
+             str(tmp_path / "run2"), cwd=tmp_path)
+    assert r.returncode == 2 and "policy.json is for rendezvous with 3 agents" in r.stderr
     r = _sgf("deploy", "--backend", "sim", "--policy", str(tmp_path / "export"), "--n-agents", "3", "--robots", "4",
-             "--duration", "1", "--out", str(tmp_path / "run2"))
+             "--duration", "1", "--out", str(tmp_path / "run2"), cwd=tmp_path)
     assert r.returncode == 2 and "fleet has 4 agent robots" in r.stderr
     spec["pairs"]["action"][0][0][0] += 0.5
     (tmp_path / "export" / "policy.json").write_text(json.dumps(spec))
     r = _sgf("deploy", "--backend", "sim", "--policy", str(tmp_path / "export"), "--n-agents", "3", "--duration", "1",
-             "--out", str(tmp_path / "run2"))
+             "--out", str(tmp_path / "run2"), cwd=tmp_path)
     assert r.returncode == 2 and "tampered" in r.stderr
     assert not (tmp_path / "run2").exists()
 

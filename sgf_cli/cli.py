@@ -35,15 +35,16 @@ def _params(path: Path | None) -> Path | None:
     """The params file to read, checked whole (every section, key and type) before any work."""
     if path is None:
         path = Path("params.yaml") if Path("params.yaml").is_file() else None
-    if path is not None and str(path) not in _VALIDATED:
+    key = (str(path.resolve()), path.stat().st_mtime_ns) if path is not None and path.is_file() else None
+    if path is not None and key not in _VALIDATED:
         from sgf_cli.config import validate_file
 
         validate_file(path)
-        _VALIDATED.add(str(path))
+        _VALIDATED.add(key)
     return path
 
 
-_VALIDATED: set[str] = set()
+_VALIDATED: set[tuple[str, int] | None] = set()  # files checked in this process (path, mtime)
 
 
 def _task_cfg(params: Path | None, sets: list[str] | None, task: str | None, n_agents: int | None):

@@ -25,6 +25,8 @@ from typing import Any
 
 from sgf_cli import __version__
 from sgf_cli.config import (
+    ALGOS,
+    VARIANTS,
     AugmentConfig,
     CollectConfig,
     EvaluateConfig,
@@ -228,8 +230,6 @@ def cell_job(cell: Cell, params_file: str | Path | None, sets: list[str] | None 
 
 
 def make_cell(root: str, task: str, n_agents: int, demos: int, algo: str, variant: str, seed: int) -> Cell:
-    from sgf_cli.config import ALGOS, VARIANTS
-
     if algo not in ALGOS:
         raise SgfError(f"cell.algo: unknown {algo!r}; known: {', '.join(ALGOS)}")
     if variant not in VARIANTS:

@@ -33,9 +33,9 @@ GRID_ROOT = str(OUT / "grid")
 # The embedded default: the dataclass defaults with a short budget (minutes, not hours).
 QUICK: dict[str, dict] = {
     "task": {"name": "rendezvous", "n_agents": 5},
-    "train_expert": {"iterations": 60, "eval_episodes": 50},
+    "train_expert": {"iterations": 50, "eval_episodes": 50},
     "collect": {"episodes": 20},
-    "train": {"algo": "ma-airl", "n_demos": 100, "iterations": 40},
+    "train": {"algo": "ma-airl", "n_demos": 100, "iterations": 30},
     "evaluate": {"episodes": 50},
     "deploy": {"backend": "rosbridge", "duration": 20.0},
     "grid": {"tasks": ["rendezvous"], "agents": [5], "demos": [100], "algos": ["ma-airl"],

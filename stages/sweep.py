@@ -6,9 +6,11 @@ team's demos exist. A failing job is reported with its error (its traceback in R
 others go on; rerunning skips complete cells (metrics.json of the same configs) and redoes half-written or
 stale ones.
 
-On Ray, workers need not share a file system with the driver: a team job returns its outputs as a tar
-archive, cells get their demos file from the object store and return their cell folder the same way,
-and the driver unpacks each atomically into place.
+On Ray, workers need not share a file system with the driver: each job runs in a scratch folder holding
+its inputs at their project paths (a cell gets its team's expert and demos through the object store),
+returns its outputs as a tar archive, and the driver unpacks each atomically into place. The paths the
+artefacts record (the expert a demo file came from, the demos a policy learned from) are then the same
+as a local or DVC run's.
 """
 
 from __future__ import annotations

@@ -180,22 +180,6 @@ def point_mass_step(
     return p, v
 
 
-def neighbour_order(rel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Nearest-first order of the other agents. rel [B, N, N, 2] is p_j - p_i (row i, column j).
-    Returns (index [B, N, N-1] of the others, their distances [B, N, N-1]). Distances are
-    invariant under the group, so the order is too and observe stays equivariant."""
-    n = rel.shape[1]
-    dist = rel.norm(dim=-1)
-    eye = torch.eye(n, dtype=torch.bool, device=rel.device)
-    order = dist.masked_fill(eye, math.inf).argsort(dim=-1, stable=True)[..., : n - 1]
-    return order, dist.gather(-1, order)
-
-
-def gather_neighbours(x: torch.Tensor, order: torch.Tensor) -> torch.Tensor:
-    """x [B, N, N, F] (row i, column j) -> [B, N, N-1, F] in the given order."""
-    return x.gather(2, order.unsqueeze(-1).expand(*order.shape, x.shape[-1]))
-
-
 @dataclass(frozen=True)
 class Pairs:
     """Pairwise offsets of one batch of agents, row i and column j: dx = x_j - x_i. The reward of a step
@@ -304,7 +288,6 @@ def uniform(generator: torch.Generator, shape: tuple[int, ...], half: float) -> 
 
 
 __all__ = [
-    "Layout", "Pairs", "Task", "TaskParamError", "gather_neighbours", "nearest_first", "neighbour_features",
-    "neighbour_order", "pairs", "point_mass_step", "replace_where", "select", "sort_rows", "sorting_network",
-    "uniform", "write_neighbours",
+    "Layout", "Pairs", "Task", "TaskParamError", "nearest_first", "neighbour_features", "pairs", "point_mass_step",
+    "replace_where", "select", "sort_rows", "sorting_network", "uniform", "write_neighbours",
 ]

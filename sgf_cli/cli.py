@@ -255,8 +255,8 @@ def evaluate(
 
 # --- export and deploy to robots, the stand-in fleet, recording demos on robots (issue 6) ---------
 
-FleetUrlOpt = Annotated[str | None, typer.Option("--url", help="rosbridge WebSocket URL, e.g. ws://192.168.1.10:9090 "
-                                                 "(deploy.url).")]
+FleetUrlOpt = Annotated[str | None, typer.Option("--url", help="rosbridge WebSocket URL, e.g. ws://192.168.1.10:9090; "
+                                                 "given alone it selects the rosbridge backend (deploy.url).")]
 BackendOpt = Annotated[str | None, typer.Option(
     "--backend", help="rosbridge (roslibpy to a rosbridge_server or sgf standin) | sim (an in-process simulated "
     "fleet on virtual time) (deploy.backend).")]
@@ -274,6 +274,8 @@ FaultOpt = Annotated[list[str] | None, typer.Option(
 def _deploy_cfg(params, set_, **flags):
     from sgf_cli.config import DeployConfig, load
 
+    if flags.get("url") is not None and flags.get("backend") is None:
+        flags["backend"] = "rosbridge"  # an explicit URL means a bridge, whatever params.yaml's backend says
     return load(DeployConfig, "deploy", _params(params), set_, **flags)
 
 

@@ -26,7 +26,7 @@ HIDDEN = (64, 64)
 
 @dataclass(frozen=True)
 class EnvSpeed:
-    """One row of the table: agent-steps per second (worlds x agents x steps / wall seconds)."""
+    """One row of the table: agent-steps per second (worlds x agents x steps / seconds of the clock)."""
 
     task: str
     n_agents: int
@@ -50,13 +50,14 @@ class EnvSpeed:
 
 def mlp_policy(obs_dim: int, act_dim: int, seed: int = 0) -> torch.nn.Sequential:
     """The policy in the loop: obs -> 64 -> 64 -> action with tanh, as the MAPPO actor's mean."""
-    torch.manual_seed(seed)
-    layers: list[torch.nn.Module] = []
-    width = obs_dim
-    for h in HIDDEN:
-        layers += [torch.nn.Linear(width, h), torch.nn.Tanh()]
-        width = h
-    return torch.nn.Sequential(*layers, torch.nn.Linear(width, act_dim)).eval()
+    with torch.random.fork_rng():  # seeded weights without touching the caller's random state
+        torch.manual_seed(seed)
+        layers: list[torch.nn.Module] = []
+        width = obs_dim
+        for h in HIDDEN:
+            layers += [torch.nn.Linear(width, h), torch.nn.Tanh()]
+            width = h
+        return torch.nn.Sequential(*layers, torch.nn.Linear(width, act_dim)).eval()
 
 
 def numpy_weights(policy: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:

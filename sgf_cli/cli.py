@@ -80,8 +80,9 @@ def bench_envs(
     seconds: Annotated[float, typer.Option(help="Time budget per measurement (best of 3 equal rounds).")] = 1.0,
     out: Annotated[Path | None, typer.Option(help="Also write the table as CSV here.")] = None,
     threads: Annotated[int, typer.Option(help="torch intra-op threads, 0 for torch's own choice. 1 by default: on a "
-                                              "2-core machine shared with other jobs a second thread stalls every "
-                                              "parallel op.")] = 1,
+                                              "2-core machine shared with other jobs a second spinning OpenMP thread "
+                                              "stalls every parallel op (50x slower here); with more than 1, run "
+                                              "under OMP_WAIT_POLICY=PASSIVE.")] = 1,
     keep_memory: Annotated[bool, typer.Option(help="Let glibc keep freed memory (no page faults per tensor).")] = True,
     clock: Annotated[str, typer.Option(help="wall | cpu: divide by wall time, or by this process's CPU time "
                                             "(measures the code, not the neighbours, on a shared machine).")] = "wall",

@@ -13,7 +13,7 @@ task:
 # sgf train-expert: MAPPO on the true reward (or the task's scripted rule).
 train_expert:
   expert: auto                        # auto (vicsek: scripted, else mappo) | mappo | scripted (the task's rule or law)
-  iterations: 150
+  iterations: 100
   num_envs: 64
   rollout_steps: 100
   epochs: 5
@@ -23,13 +23,16 @@ train_expert:
   gamma: 0.99
   gae_lambda: 0.95
   clip: 0.2
-  value_clip: 1.0                     # in normalised value units (0: off)
+  value_clip: 0.0                     # in normalised value units (0: off; 0.2 stalled the critic, measured)
   entropy_coef: 0.0
   max_grad_norm: 0.5
   hidden: 64                          # actor: `layers` tanh layers of this width
   layers: 2
-  critic_hidden: 128
-  log_std_init: -0.5
+  critic_hidden: 64
+  log_std_init: -1.2                  # exploration around the warm start: std 0.3
+  warm_start: scripted                # scripted: fit the actor to the task's law first (DAgger), then MAPPO | none
+  warm_start_steps: 250               # env steps of every world per DAgger round of the warm start
+  critic_warmup: 10                   # first iterations that train only the critic (so a warm start is not undone)
   seed: 0
   checkpoint_every: 10                # iterations between checkpoints (and always at the end)
   eval_episodes: 100

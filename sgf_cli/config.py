@@ -28,7 +28,7 @@ class TaskConfig:
 @dataclass(frozen=True)
 class TrainExpertConfig:
     expert: str = "auto"  # auto (vicsek: scripted, else mappo) | mappo | scripted (the task's rule or law)
-    iterations: int = 150
+    iterations: int = 100
     num_envs: int = 64
     rollout_steps: int = 100
     epochs: int = 5
@@ -38,13 +38,16 @@ class TrainExpertConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip: float = 0.2
-    value_clip: float = 1.0  # in normalised value units (0: off)
+    value_clip: float = 0.0  # in normalised value units (0: off; 0.2 stalled the critic, measured)
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
     hidden: int = 64  # actor: `layers` tanh layers of this width
     layers: int = 2
-    critic_hidden: int = 128
-    log_std_init: float = -0.5
+    critic_hidden: int = 64
+    log_std_init: float = -1.2  # exploration around the warm start: std 0.3
+    warm_start: str = "scripted"  # scripted: fit the actor to the task's law first (DAgger), then MAPPO | none
+    warm_start_steps: int = 250  # env steps of every world per DAgger round of the warm start
+    critic_warmup: int = 10  # first iterations that train only the critic (so a warm start is not undone)
     seed: int = 0
     checkpoint_every: int = 10  # iterations between checkpoints (and always at the end)
     eval_episodes: int = 100

@@ -34,11 +34,13 @@ from sgf_cli.errors import SgfError
 from sgf_cli.evaluation.rollout import Policy, random_policy, rollout, scripted_policy
 from sgf_cli.marl import Mappo, MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy
+from sgf_cli.marl.pretrain import ImitationConfig, imitate
 from stages.io import atomic_dir, atomic_file, write_json
 from stages.policies import SCRIPTED_KIND
 
 CHECKPOINT_FORMAT = "sgf-train-expert/1"
 EXPERTS = ("auto", "mappo", "scripted")
+WARM_STARTS = ("scripted", "none")
 DEFAULT_EXPERT = {"vicsek": "scripted"}  # the Vicsek rule is the expert (DESIGN §3.4); the others train
 # Parameters that may change when a run is resumed: they do not alter what one iteration computes.
 RESUMABLE = {"iterations", "checkpoint_every", "eval_episodes", "eval_seed", "expert"}
@@ -53,7 +55,8 @@ def mappo_config(cfg: TrainExpertConfig) -> MappoConfig:
             lr=cfg.lr, critic_lr=cfg.critic_lr, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip=cfg.clip,
             value_clip=cfg.value_clip, entropy_coef=cfg.entropy_coef, max_grad_norm=cfg.max_grad_norm,
             hidden=(cfg.hidden,) * cfg.layers, critic_hidden=(cfg.critic_hidden,) * cfg.layers,
-            log_std_init=cfg.log_std_init)
+            log_std_init=cfg.log_std_init, critic_warmup=cfg.critic_warmup,
+            freeze_actor_norm=cfg.warm_start != "none")
     except ValueError as e:
         raise SgfError(f"train_expert.{e}") from None
 
@@ -67,7 +70,9 @@ def which_expert(cfg: TrainExpertConfig, task: Task) -> str:
 def run(task_cfg: TaskConfig, cfg: TrainExpertConfig, out: Path, resume: bool = False) -> dict[str, Any]:
     task = make_task(task_cfg)
     expert = which_expert(cfg, task)
-    for name in ("iterations", "checkpoint_every", "eval_episodes"):
+    if cfg.warm_start not in WARM_STARTS:
+        raise SgfError(f"train_expert.warm_start: unknown {cfg.warm_start!r}; choose one of {', '.join(WARM_STARTS)}")
+    for name in ("iterations", "checkpoint_every", "eval_episodes", "warm_start_steps"):
         if getattr(cfg, name) < 1:
             raise SgfError(f"train_expert.{name}: must be at least 1, got {getattr(cfg, name)}")
     out = Path(out)
@@ -106,7 +111,7 @@ def partial_dir(out: Path) -> Path:
 def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, resume: bool) -> dict[str, Any]:
     work = partial_dir(out)
     if resume:
-        trainer, source = _resume(task, cfg, mcfg, out, work)
+        trainer, source, warm = _resume(task, cfg, mcfg, out, work)
         if source.parent != work:  # extending a finished run: start a fresh working folder from it
             shutil.rmtree(work, ignore_errors=True)
         typer.echo(f"resuming from {source} at iteration {trainer.iteration}", err=True)
@@ -115,13 +120,19 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
             typer.echo(f"discarding the unfinished run in {work} (use --resume to continue one)", err=True)
             shutil.rmtree(work)
         trainer = Mappo(task, mcfg, seed=cfg.seed)
+        warm = {}
+        if cfg.warm_start == "scripted":
+            typer.echo(f"warm start: fitting the actor to the {task.name} scripted law", err=True)
+            warm = imitate(trainer.actor, task, scripted_policy(task, torch.Generator().manual_seed(cfg.seed)),
+                           ImitationConfig(steps=cfg.warm_start_steps), generator=trainer.generator)
     work.mkdir(parents=True, exist_ok=True)
     write_json(work / "config.json", _config_json(task, cfg))
     live = _live(work, trainer.history)
     try:
-        _loop(trainer, cfg, work, live)
-        _save_checkpoint(trainer, cfg, work)
+        _loop(trainer, cfg, work, live, warm)
+        _save_checkpoint(trainer, cfg, work, warm)
         metrics = _metrics(task, cfg, trainer, expert="mappo")
+        metrics["warm_start"] = {"kind": cfg.warm_start, **warm}
         save_meta = {"trainer": "mappo", "iteration": trainer.iteration, "env_steps": trainer.env_steps,
                      "seed": cfg.seed, "sgf_version": __version__, "eval": metrics["eval"]["mappo"]}
         with atomic_file(work / "policy.pt") as tmp:
@@ -129,8 +140,7 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
         write_json(work / "metrics.json", metrics)
         _learning_curve(trainer.history, metrics, work / "learning_curve.png", task)
     finally:
-        if live is not None:
-            live.end()
+        live.end()
     with atomic_dir(out) as tmp:
         for entry in work.iterdir():
             os.replace(entry, tmp / entry.name)
@@ -139,7 +149,8 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
     return metrics
 
 
-def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, work: Path) -> tuple[Mappo, Path]:
+def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path,
+            work: Path) -> tuple[Mappo, Path, dict]:
     candidates = [work / "checkpoint.pt", out / "checkpoint.pt"]
     source = next((c for c in candidates if c.is_file()), None)
     if source is None:
@@ -153,7 +164,7 @@ def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, wo
     for key in sorted(set(saved_task) | set(mine)):
         if saved_task.get(key) != mine.get(key):
             raise SgfError(f"resume: task.{key} is {mine.get(key)!r}, the checkpoint's {saved_task.get(key)!r}")
-    saved_cfg = ckpt.get("train_expert", {})
+    saved_cfg = {**dataclasses.asdict(TrainExpertConfig()), **ckpt.get("train_expert", {})}  # older: defaults
     now = dataclasses.asdict(cfg)
     for key in sorted(now):
         if key not in RESUMABLE and saved_cfg.get(key) != now[key]:
@@ -167,10 +178,10 @@ def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, wo
     if trainer.iteration >= cfg.iterations:
         raise SgfError(f"resume: {source} is at iteration {trainer.iteration} already; ask for more "
                        f"--iterations than that")
-    return trainer, source
+    return trainer, source, dict(ckpt.get("warm_start") or {})
 
 
-def _loop(trainer: Mappo, cfg: TrainExpertConfig, work: Path, live: Any) -> None:
+def _loop(trainer: Mappo, cfg: TrainExpertConfig, work: Path, live: Any, warm: dict) -> None:
     from tqdm import tqdm
 
     bar = tqdm(total=cfg.iterations, initial=trainer.iteration, desc=f"mappo {trainer.task.name}", unit="it",
@@ -183,16 +194,18 @@ def _loop(trainer: Mappo, cfg: TrainExpertConfig, work: Path, live: Any) -> None
             bar.set_postfix({"return": f"{stats['episode_return']:.1f}",
                              "steps/s": f"{stats['agent_steps_per_s']:.0f}"}, refresh=False)
             if trainer.iteration % cfg.checkpoint_every == 0:
-                _save_checkpoint(trainer, cfg, work)
+                _save_checkpoint(trainer, cfg, work, warm)
     finally:
         bar.close()
 
 
-def _save_checkpoint(trainer: Mappo, cfg: TrainExpertConfig, work: Path) -> None:
-    """checkpoint.pt: {"format", "task", "train_expert": the config, "trainer": Mappo.state_dict()}."""
+def _save_checkpoint(trainer: Mappo, cfg: TrainExpertConfig, work: Path, warm: dict) -> None:
+    """checkpoint.pt: {"format", "task", "train_expert": the config, "warm_start": its fit,
+    "trainer": Mappo.state_dict()}."""
     with atomic_file(work / "checkpoint.pt") as tmp:
         torch.save({"format": CHECKPOINT_FORMAT, "task": {"name": trainer.task.name, **trainer.task.params()},
-                    "train_expert": dataclasses.asdict(cfg), "trainer": trainer.state_dict()}, tmp)
+                    "train_expert": dataclasses.asdict(cfg), "warm_start": dict(warm),
+                    "trainer": trainer.state_dict()}, tmp)
 
 
 # -- logging and figures -------------------------------------------------------------------------

@@ -176,3 +176,18 @@ def test_mappo_learns_rendezvous():
     law = rollout(task, scripted_policy(task), 50, seed=99).summary()["return_mean"]
     assert law - rand > 15  # the scale of the margin: random about -42, the PD law about -21
     assert learned > rand + 0.5 * (law - rand), (learned, rand, law)
+
+
+def test_warm_start_copies_the_teacher():
+    from sgf_cli.marl.pretrain import ImitationConfig, imitate
+
+    task = get_task("rendezvous", n_agents=3, max_steps=50)
+    actor = GaussianActor(task.obs_dim, task.act_dim, (64, 64), generator=torch.Generator().manual_seed(0))
+    stats = imitate(actor, task, scripted_policy(task), ImitationConfig(rounds=2, num_envs=8, steps=50, epochs=20,
+                                                                        batch=512), torch.Generator().manual_seed(0))
+    assert stats["imitation_mse"] < 0.01 and stats["imitation_samples"] == 2 * 8 * 50 * 3
+    policy = lambda s, o: actor(o).clamp(-1, 1).detach()  # noqa: E731
+    law = rollout(task, scripted_policy(task), 30, seed=5).summary()["return_mean"]
+    rand = rollout(task, random_policy(task, torch.Generator().manual_seed(0)), 30, seed=5).summary()["return_mean"]
+    student = rollout(task, policy, 30, seed=5).summary()["return_mean"]
+    assert student > law - 0.1 * (law - rand), (student, law, rand)

@@ -19,8 +19,12 @@ from stages import train_expert
 from stages.policies import load_actor, load_policy
 
 TASK = TaskConfig(name="rendezvous", n_agents=3, params={"max_steps": 12})
+# The warm start (a DAgger fit to the scripted law) runs in the fixture and the resume tests, where its
+# result must survive a checkpoint; elsewhere it is off to keep the file fast.
 CFG = TrainExpertConfig(iterations=4, num_envs=4, rollout_steps=8, epochs=2, minibatches=2, hidden=16,
-                        critic_hidden=16, checkpoint_every=2, eval_episodes=6)
+                        critic_hidden=16, checkpoint_every=2, eval_episodes=6, critic_warmup=1,
+                        warm_start_steps=20)
+COLD = dataclasses.replace(CFG, warm_start="none")
 
 
 def weights(folder: Path) -> dict[str, torch.Tensor]:
@@ -47,6 +51,7 @@ def test_outputs(straight):
     assert m["iterations"] == 4 and m["env_steps"] == 4 * 4 * 8
     assert set(m["eval"]) == {"mappo", "scripted", "random"}
     assert m["eval"]["mappo"]["episodes"] == 6 and m["agent_steps_per_s"] > 0
+    assert m["warm_start"]["kind"] == "scripted" and 0 <= m["warm_start"]["imitation_mse"] < 0.5
     assert (straight / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     logged = (straight / "dvclive" / "plots" / "metrics" / "train" / "entropy.tsv").read_text().splitlines()
     assert len(logged) == 1 + 4  # header + one row per iteration
@@ -79,6 +84,8 @@ def test_resume_after_a_kill_is_exact(straight, tmp_path, monkeypatch):
     train_expert.run(TASK, CFG, out, resume=True)
     assert same_weights(out, straight)
     assert not partial.exists()
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["warm_start"] == json.loads((straight / "metrics.json").read_text())["warm_start"]
     rows = (out / "dvclive" / "plots" / "metrics" / "train" / "entropy.tsv").read_text().splitlines()
     assert len(rows) == 1 + 4  # the log was rebuilt from the checkpoint, not appended twice
 
@@ -102,7 +109,7 @@ def test_failed_run_leaves_the_earlier_folder(tmp_path, monkeypatch):
 
     monkeypatch.setattr(Mappo, "train_iteration", boom)
     with pytest.raises(RuntimeError):
-        train_expert.run(TASK, CFG, out)
+        train_expert.run(TASK, COLD, out)
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
 
 
@@ -113,6 +120,9 @@ def test_bad_resume_and_expert(tmp_path):
     assert not out.exists() and not out.with_name("nothing.partial").exists()
     with pytest.raises(SgfError, match="train_expert.expert: unknown expert 'ppo'"):
         train_expert.run(TASK, dataclasses.replace(CFG, expert="ppo"), out)
+    with pytest.raises(SgfError, match="train_expert.warm_start: unknown 'bc'"):
+        train_expert.run(TASK, dataclasses.replace(CFG, warm_start="bc"), out)
+    assert not out.exists()
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "checkpoint.pt").write_bytes(b"not a checkpoint")
@@ -144,7 +154,7 @@ def test_cli_error_is_one_line(tmp_path):
 
 def test_vicsek_expert_is_the_rule(tmp_path):
     out = tmp_path / "vicsek"
-    cfg = dataclasses.replace(CFG, eval_episodes=4)
+    cfg = dataclasses.replace(COLD, eval_episodes=4)
     task_cfg = TaskConfig(name="vicsek", n_agents=4, params={"max_steps": 30})
     train_expert.run(task_cfg, cfg, out)
     spec = json.loads((out / "expert.json").read_text())

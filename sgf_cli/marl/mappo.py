@@ -56,6 +56,8 @@ class MappoConfig:
     hidden: tuple[int, ...] = (64, 64)
     critic_hidden: tuple[int, ...] = (128, 128)
     log_std_init: float = -0.5
+    critic_warmup: int = 0  # first iterations that train only the critic (after a warm start, say)
+    freeze_actor_norm: bool = False  # keep the actor's observation statistics (e.g. those of a warm start)
 
     def __post_init__(self) -> None:
         for name in ("num_envs", "rollout_steps", "epochs", "minibatches"):
@@ -66,8 +68,8 @@ class MappoConfig:
                 raise ValueError(f"{name}: must be positive, got {getattr(self, name)!r}")
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError(f"gamma/gae_lambda: must lie in (0, 1] and [0, 1], got {self.gamma}, {self.gae_lambda}")
-        if self.entropy_coef < 0 or self.value_clip < 0:
-            raise ValueError("entropy_coef/value_clip: must not be negative")
+        if self.entropy_coef < 0 or self.value_clip < 0 or self.critic_warmup < 0:
+            raise ValueError("entropy_coef/value_clip/critic_warmup: must not be negative")
         if not self.hidden or not self.critic_hidden or min(self.hidden + self.critic_hidden) < 1:
             raise ValueError("hidden/critic_hidden: need at least one layer of positive width")
 
@@ -196,6 +198,7 @@ class Mappo:
         mb = max(1, m // cfg.minibatches)
         sums = {k: 0.0 for k in ("policy_loss", "value_loss", "approx_kl", "clip_frac", "actor_grad", "critic_grad")}
         count = 0
+        train_actor = self.iteration >= cfg.critic_warmup
         for _ in range(cfg.epochs):
             perm = torch.randperm(m, generator=self.generator)
             for start in range(0, m - mb + 1, mb):
@@ -209,7 +212,8 @@ class Mappo:
                 self.actor_opt.zero_grad(set_to_none=True)
                 actor_loss.backward()
                 ag = nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.max_grad_norm)
-                self.actor_opt.step()
+                if train_actor:
+                    self.actor_opt.step()
 
                 v = self.critic(gs[idx], obs[idx])
                 err = (v - ret_n[idx]).square()
@@ -231,7 +235,8 @@ class Mappo:
                     sums["critic_grad"] += float(cg)
                 count += 1
         with torch.no_grad():
-            self.actor.obs_norm.update(rollout.obs)
+            if not cfg.freeze_actor_norm:  # updating them changes the policy's function (a warm start drifts)
+                self.actor.obs_norm.update(rollout.obs)
             self.critic.obs_norm.update(rollout.obs)
             self.critic.state_norm.update(rollout.global_state)
             var_ret = ret.var()

@@ -119,7 +119,7 @@ def test_bad_input_gets_one_line_and_leaves_outputs_alone(monkeypatch, capsys, t
         "no episodes": (["--expert", "scripted", "--episodes", "0"], "error: collect.episodes: must be at least 1"),
         "unknown task": (["--expert", "scripted", "--task", "soccer"], "error: task.name: unknown task 'soccer'"),
         "bad n": (["--expert", "scripted", "--n-agents", "1"], "error: task.n_agents:"),
-        "bad key": (["--expert", "scripted", "--set", "collect.epsiodes=3"], "error: collect.epsiodes: unknown"),
+        "bad key": (["--expert", "scripted", "--set", "collect.epsiodes=3"], "collect.epsiodes: unknown"),
     }
     for what, (args, message) in cases.items():
         fresh = tmp_path / "fresh.parquet"

@@ -16,6 +16,10 @@ bootstraps from the value of the final state (on-policy treats it as terminal: w
 
 Normalisers are updated after the PPO epochs, from the rollout just used: during collection and
 the update the actor is one fixed function, so the first epoch's ratio is exactly 1.
+
+`update` does not advance `iteration`: `train_iteration` does, and a caller driving collect/update
+itself increments `trainer.iteration` (critic_warmup counts it). Rollout.logp is of the raw
+Gaussian sample `actions`; the env applied `applied_actions` (clipped).
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ ENV = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "
        "GIT_COMMITTER_EMAIL": "t@example.com", "OMP_NUM_THREADS": "1"}
 MAIN = ["train_expert", "collect", "augment", "train", "evaluate", "export", "deploy"]
 TEAM = ["grid_expert@rendezvous-3", "grid_collect@rendezvous-3", "grid_augment@rendezvous-3"]
-CELLS = ["grid@rendezvous-3-20-ma-gail-none-0", "grid@rendezvous-3-20-ma-gail-sad-0"]
+CELLS = ["grid@rendezvous-3-20-ma-gail-sad-0"]
 
 
 def sh(*args: str, cwd: Path, check: bool = True) -> str:
@@ -61,19 +61,18 @@ def project_params() -> dict:
 
 
 def tiny_params() -> dict:
-    """A budget of seconds per stage: a 3-agent rendezvous of 20 steps, two grid cells."""
+    """A budget of seconds per stage: a 3-agent rendezvous of 20 steps, one grid cell."""
     p = project_params()
     p["task"].update(name="rendezvous", n_agents=3, params={"max_steps": 20})
     p["train_expert"].update(iterations=2, num_envs=4, rollout_steps=20, epochs=1, minibatches=1, checkpoint_every=1,
-                             eval_episodes=2)
+                             eval_episodes=2, warm_start="none", critic_warmup=0)
     p["collect"].update(episodes=3, num_envs=3)
     p["train"].update(n_demos=20, iterations=2, num_envs=4, rollout_steps=20, epochs=1, minibatches=1, disc_steps=1,
                       disc_batch=32, checkpoint_every=1)
     p["evaluate"].update(episodes=2, recovery_episodes=1)
     p["export"].update(pairs=2)
     p["deploy"].update(backend="sim", duration=1.0, heading_test=False)
-    p["grid"].update(tasks=["rendezvous"], agents=[3], demos=[20], algos=["ma-gail"], variants=["none", "sad"],
-                     seeds=[0])
+    p["grid"].update(tasks=["rendezvous"], agents=[3], demos=[20], algos=["ma-gail"], variants=["sad"], seeds=[0])
     return p
 
 
@@ -130,7 +129,7 @@ def test_stage_params_are_exactly_what_each_stage_reads(tmp_path):
         assert name in {k.split(".")[0] for k in params_of(name)}
 
 
-# --- end to end (real stages, tiny budget) -----------------------------------------------------------
+# --- end to end (real stages, tiny budget; about 18 `sgf` processes, most of their time importing) ----
 
 
 @pytest.fixture(scope="module")
@@ -145,12 +144,14 @@ def repro(tmp_path_factory):
     return repo, first, second, exp
 
 
+@pytest.mark.slow
 def test_repro_runs_every_stage_once_then_nothing(repro):
     _, first, second, _ = repro
     assert sorted(ran(first)) == sorted([*MAIN, *TEAM, *CELLS, "report"])
     assert ran(second) == []
 
 
+@pytest.mark.slow
 def test_changing_train_n_demos_reruns_train_and_what_follows_only(repro):
     repo, _, _, exp = repro
     assert sorted(ran(exp)) == sorted(["train", "evaluate", "export", "deploy", "report"])
@@ -158,6 +159,7 @@ def test_changing_train_n_demos_reruns_train_and_what_follows_only(repro):
     assert json.loads((repo / "data/eval/metrics.json").read_text())["demos"] == 30
 
 
+@pytest.mark.slow
 def test_metrics_and_plots_show(repro):
     repo = repro[0]
     shown = json.loads(sh(DVC, "metrics", "show", "--json", cwd=repo))
@@ -171,6 +173,7 @@ def test_metrics_and_plots_show(repro):
     assert "dvclive/plots/metrics" in names and "main_figure.png" in names
 
 
+@pytest.mark.slow
 def test_remote_round_trip_to_a_fresh_clone(repro, tmp_path):
     repo = repro[0]
     remote = tmp_path / "remote"

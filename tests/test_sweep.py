@@ -27,7 +27,7 @@ def tiny_params(path: Path, demos: list[int], variants: list[str]) -> Path:
     p = yaml.safe_load((ROOT / "params.yaml").read_text())
     p["task"].update(name="rendezvous", n_agents=3, params={"max_steps": 20})
     p["train_expert"].update(iterations=2, num_envs=4, rollout_steps=20, epochs=1, minibatches=1, checkpoint_every=1,
-                             eval_episodes=2)
+                             eval_episodes=2, warm_start="none", critic_warmup=0)
     p["collect"].update(episodes=3, num_envs=3)
     p["train"].update(iterations=2, num_envs=4, rollout_steps=20, epochs=1, minibatches=1, disc_steps=1,
                       disc_batch=32, checkpoint_every=1)

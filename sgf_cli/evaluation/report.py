@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 ALGOS = ("ma-gail", "ma-airl")
 TASKS = ("rendezvous", "pursuit", "vicsek")  # the paper's order
@@ -74,6 +73,8 @@ def compare(method: Sequence[float], baseline: Sequence[float], higher_is_better
     holds = a.mean > b.mean if higher_is_better else a.mean < b.mean
     p = math.nan
     if a.n > 1 and b.n > 1 and (a.std > 0 or b.std > 0):
+        from scipy import stats  # here: scipy.stats takes a second to import
+
         p = float(stats.ttest_ind(_clean(method), _clean(baseline), equal_var=False).pvalue)
     return Comparison(a, b, bool(holds), p)
 

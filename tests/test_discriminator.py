@@ -65,9 +65,9 @@ def test_sym_loss_is_zero_weighted_without_sad():
     d = make_discriminator(task, DiscriminatorSpec(algo="ma-gail"))
     e, g = batch_of(task, 16, 0, "scripted"), batch_of(task, 16, 1)
     total, stats = d.loss(e, g, None, sad=False)
-    assert stats["loss_sym"] == 0.0 and abs(float(total) - stats["loss"]) < 1e-6
+    assert stats["loss_sym"] == 0.0 and abs(float(total.detach()) - stats["loss"]) < 1e-6
     total_s, stats_s = d.loss(e, g, None, sad=True, generator=torch.Generator().manual_seed(0))
-    assert stats_s["loss_sym"] > 0 and abs(float(total_s) - stats_s["loss"] - stats_s["loss_sym"]) < 1e-5
+    assert stats_s["loss_sym"] > 0 and abs(float(total_s.detach()) - stats_s["loss"] - stats_s["loss_sym"]) < 1e-5
 
 
 def test_airl_shaping_respects_done():

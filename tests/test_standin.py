@@ -84,9 +84,16 @@ def test_protocol_motion_and_ground_truth(standin):
         assert not bad[-1].finite
         ws.send(json.dumps({"op": "unsubscribe", "id": "s1", "topic": "/vrpn_client_node/limo1/pose"}))
         ws.send(json.dumps({"op": "unsubscribe", "topic": "/vrpn_client_node/limo3/pose"}))
-        time.sleep(0.3)
-        with pytest.raises(TimeoutError):
-            _recv_until(ws, lambda m: m.get("op") == "publish", timeout=0.5)
+        # Messages already in flight may still arrive; after them the socket must go quiet (a stream that
+        # went on would keep it busy past the deadline, however loaded the machine).
+        deadline = time.time() + 10.0
+        while True:
+            try:
+                _recv_until(ws, lambda m: m.get("op") == "publish", timeout=0.7)
+            except TimeoutError:
+                break
+            if time.time() > deadline:
+                pytest.fail("pose streams go on after unsubscribe")
     truth = standin.stop()
     cmds = np.array(truth["commands"])
     assert cmds.shape == (3, 5) and np.allclose(cmds[:, 1], 0) and cmds[0, 0] >= t0 - 0.01

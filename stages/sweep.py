@@ -19,9 +19,11 @@ import contextlib
 import io
 import os
 import shutil
+import signal
 import sys
 import tarfile
 import tempfile
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -184,7 +186,10 @@ class _Local:
             self._new_pool()
         return out
 
-    def close(self) -> None:
+    def close(self, abort: bool = False) -> None:
+        if abort:  # Ctrl-C or an error in the driver: the workers stop now, not after their cells
+            for proc in list(getattr(self.pool, "_processes", {}).values()):
+                proc.terminate()
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -207,6 +212,7 @@ class _Ray:
                 ray.init(num_cpus=(jobs * threads) or None, **kwargs)
         self.fn = ray.remote(num_cpus=threads, max_retries=0)(_remote_job)
         self._inputs: dict[Any, Any] = {}
+        self._inflight: set[Any] = set()
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.jobs = jobs or max(1, cpus // threads)
 
@@ -217,12 +223,15 @@ class _Ray:
             if team not in self._inputs:
                 self._inputs[team] = self.ray.put(_pack([team.expert, team.demos, team.demos_aug]))
             inputs = self._inputs[team]
-        return self.fn.remote(job, inputs, self.threads)
+        handle = self.fn.remote(job, inputs, self.threads)
+        self._inflight.add(handle)
+        return handle
 
     def wait(self, handles: list) -> list[tuple[Any, tuple[str, str]]]:
         ready, _ = self.ray.wait(handles, num_returns=1)
         out = []
         for h in ready:
+            self._inflight.discard(h)
             try:
                 status, msg, blob = self.ray.get(h)
                 _unpack(blob)
@@ -231,12 +240,20 @@ class _Ray:
             out.append((h, (status, msg)))
         return out
 
-    def close(self) -> None:
+    def close(self, abort: bool = False) -> None:
+        if abort:
+            for h in self._inflight:
+                self.ray.cancel(h, force=True)
         if self._own:
             self.ray.shutdown()
 
 
 # --- the sweep -------------------------------------------------------------------------------------
+
+
+def _terminated(signum, frame) -> None:
+    raise SystemExit(143)
+
 
 
 def plan(params_file: str | Path | None, sets: list[str] | None, match: Callable[[str], bool] | None = None,
@@ -282,6 +299,9 @@ def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig
     queue: list[TeamJob | CellJob] = [*tjobs, *ready]
     inflight: dict[Any, TeamJob | CellJob] = {}
     attempts: dict[str, int] = {}
+    aborted = True
+    previous = signal.signal(signal.SIGTERM, _terminated) if threading.current_thread() is threading.main_thread() \
+        else None
     try:
         with tqdm(total=len(tjobs) + len(todo), desc=f"sweep ({cfg.backend}, {backend.jobs} at once)",
                   unit="job", file=sys.stderr) as bar:
@@ -309,8 +329,11 @@ def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig
                                 result.failed[_name(cj)] = f"its team {job.team.name} failed"
                                 bar.update()
                     bar.set_postfix(failed=len(result.failed))
+        aborted = False
     finally:
-        backend.close()
+        backend.close(abort=aborted)  # on Ctrl-C or SIGTERM the workers are stopped, not orphaned
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     result.wall_s = time.perf_counter() - t0
     typer.echo(result.summary())
     for name, msg in result.failed.items():

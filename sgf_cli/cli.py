@@ -489,7 +489,8 @@ def sweep(
     jobs: Annotated[int | None, typer.Option("-j", "--jobs", help="Jobs at once; 0: the cores (local) or the "
                                              "cluster's CPUs / threads (ray) (sweep.jobs).")] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads per job (sweep.threads).")] = None,
-    paper: Annotated[bool, typer.Option("--paper", help="Add the paper's full grid (paper.extent=[full]).")] = False,
+    paper: Annotated[bool, typer.Option(
+        "--paper", help="Add the paper's full grid (sets paper.extent to \\[full]).")] = False,
     match: Annotated[str | None, typer.Option(help="Only cells whose id contains this text, e.g. 'ma-airl-sad'.")] = (
         None),
     force: Annotated[bool, typer.Option("--force", help="Redo complete cells too.")] = False,

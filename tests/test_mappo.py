@@ -12,6 +12,17 @@ from sgf_cli.envs import get_task
 from sgf_cli.evaluation.rollout import random_policy, rollout, scripted_policy
 from sgf_cli.marl import GaussianActor, Mappo, MappoConfig, RunningNorm, gae, load_policy_file, save_policy
 
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small tensors: one intra-op thread (as the CLI uses); a second one waiting for a busy core
+    made these tests several times slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 TIMING = {"env_steps_per_s", "agent_steps_per_s", "collect_s", "update_s"}
 
 

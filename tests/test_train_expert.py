@@ -18,6 +18,17 @@ from sgf_cli.marl import Mappo
 from stages import train_expert
 from stages.policies import load_actor, load_policy
 
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small tensors: one intra-op thread (as the CLI uses); a second one waiting for a busy core
+    made these tests several times slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 TASK = TaskConfig(name="rendezvous", n_agents=3, params={"max_steps": 12})
 # The warm start (a DAgger fit to the scripted law) runs in the fixture and the resume tests, where its
 # result must survive a checkpoint; elsewhere it is off to keep the file fast.

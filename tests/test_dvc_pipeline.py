@@ -130,38 +130,27 @@ def test_stage_params_are_exactly_what_each_stage_reads(tmp_path):
 
 
 # --- end to end (real stages, tiny budget; about 18 `sgf` processes, most of their time importing) ----
+# One test, in order: under pytest-xdist the steps must share one worker and one repository.
 
 
-@pytest.fixture(scope="module")
-def repro(tmp_path_factory):
-    """dvc repro twice, then dvc exp run -S train.n_demos=30, in a fresh repo."""
-    repo = new_repo(tmp_path_factory.mktemp("dvc") / "repo", tiny_params())
+@pytest.mark.slow
+def test_repro_exp_run_metrics_plots_and_remote_round_trip(tmp_path):
+    repo = new_repo(tmp_path / "repo", tiny_params())
+
+    # dvc repro runs every stage once; a second runs nothing.
     first = sh(DVC, "repro", cwd=repo)
-    second = sh(DVC, "repro", cwd=repo)
+    assert sorted(ran(first)) == sorted([*MAIN, *TEAM, *CELLS, "report"])
+    assert ran(sh(DVC, "repro", cwd=repo)) == []
     sh("git", "add", "-A", cwd=repo)
     sh("git", "commit", "-qm", "first run", cwd=repo)
+
+    # Changing train.n_demos (as an experiment) reruns train and what follows, nothing before, no grid cell.
     exp = sh(DVC, "exp", "run", "-S", "train.n_demos=30", cwd=repo)
-    return repo, first, second, exp
-
-
-@pytest.mark.slow
-def test_repro_runs_every_stage_once_then_nothing(repro):
-    _, first, second, _ = repro
-    assert sorted(ran(first)) == sorted([*MAIN, *TEAM, *CELLS, "report"])
-    assert ran(second) == []
-
-
-@pytest.mark.slow
-def test_changing_train_n_demos_reruns_train_and_what_follows_only(repro):
-    repo, _, _, exp = repro
     assert sorted(ran(exp)) == sorted(["train", "evaluate", "export", "deploy", "report"])
     assert yaml.safe_load((repo / "params.yaml").read_text())["train"]["n_demos"] == 30
     assert json.loads((repo / "data/eval/metrics.json").read_text())["demos"] == 30
 
-
-@pytest.mark.slow
-def test_metrics_and_plots_show(repro):
-    repo = repro[0]
+    # Results in dvc metrics show/diff, curves in dvc plots show.
     shown = json.loads(sh(DVC, "metrics", "show", "--json", cwd=repo))
     files = {f for rev in shown.values() for f in rev.get("data", {})}
     assert {"data/eval/metrics.json", "data/deploy/metrics.json", "data/expert/metrics.json"} <= files
@@ -172,12 +161,8 @@ def test_metrics_and_plots_show(repro):
     names = " ".join(plots.get("data", plots))
     assert "dvclive/plots/metrics" in names and "main_figure.png" in names
 
-
-@pytest.mark.slow
-def test_remote_round_trip_to_a_fresh_clone(repro, tmp_path):
-    repo = repro[0]
-    remote = tmp_path / "remote"
-    sh(DVC, "remote", "add", "-f", "-d", "store", str(remote), cwd=repo)
+    # The outputs travel through a remote to a fresh clone, which is up to date and reruns nothing.
+    sh(DVC, "remote", "add", "-f", "-d", "store", str(tmp_path / "remote"), cwd=repo)
     sh("git", "add", "-A", cwd=repo)
     sh("git", "commit", "-qm", "n_demos 30, with a remote", cwd=repo)
     sh(DVC, "push", cwd=repo)

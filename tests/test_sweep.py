@@ -52,35 +52,28 @@ def _tensors(obj, prefix=""):
     return {}
 
 
-@pytest.fixture(scope="module")
-def local_project(tmp_path_factory):
-    """A local sweep of a team and two cells, one of which fails."""
-    project = tmp_path_factory.mktemp("local")
+def test_sweep_failures_reruns_and_ray_alike(tmp_path, monkeypatch):
+    """In order, in one test (under pytest-xdist the steps must share a worker): a local sweep with a failing
+    cell, a rerun over a half-written cell, then the same cells on Ray."""
+    project = tmp_path / "local"
+    project.mkdir()
     params = tiny_params(project / "params.yaml", [20, 99999], ["sad"])
-    with pytest.MonkeyPatch.context() as mp:
-        mp.chdir(project)
-        res = CliRunner().invoke(app, ["sweep", "--params", str(params), "-j", "2"])
-    return project, params, res
+    monkeypatch.chdir(project)
+    res = CliRunner().invoke(app, ["sweep", "--params", str(params), "-j", "2"])
 
-
-def test_failing_cell_is_reported_and_the_others_go_on(local_project):
-    project, _, res = local_project
+    # A failing cell is reported with its error, and the others go on.
     assert res.exit_code == 1, res.output
     assert f"failed cell data/grid/{BAD.id}" in res.output and "99999" in res.output
     assert "2 run, 0 already complete, 1 failed" in res.output  # the team and the good cell
-    good = GOOD[1]
-    assert (project / good.metrics).is_file() and (project / good.model / "policy.pt").is_file()
+    half, done = GOOD
+    assert (project / done.metrics).is_file() and (project / done.model / "policy.pt").is_file()
     assert not (project / BAD.metrics).exists()
     assert "Traceback" in (project / "data/grid/logs" / f"{BAD.id}.log").read_text()
 
-
-def test_rerun_skips_complete_cells_and_redoes_half_written_ones(local_project, monkeypatch):
-    project, params, _ = local_project
-    half, done = GOOD
+    # A rerun skips the complete cell and redoes a half-written one.
     (project / half.model).mkdir(parents=True)  # a cell killed mid-way: a model folder, no metrics.json
     (project / half.model / "policy.pt").write_text("half-written")
     stamp = (project / done.metrics).stat().st_mtime_ns
-    monkeypatch.chdir(project)
     sets = ["grid.demos=[20]", "grid.variants=[none, sad]"]
     res = sweep.run(params, sets, SweepConfig(jobs=1))
     assert res.skipped == [f"cell data/grid/{done.id}"]
@@ -91,11 +84,15 @@ def test_rerun_skips_complete_cells_and_redoes_half_written_ones(local_project, 
     _, todo, complete = sweep.plan(params, [*sets, "train.iterations=3"])
     assert len(todo) == 2 and not complete
 
+    _ray_writes_what_local_wrote(project, tmp_path / "ray", monkeypatch)
 
-def test_ray_backend_writes_what_the_local_one_writes(local_project, tmp_path, monkeypatch):
-    ray = pytest.importorskip("ray")
-    project, _, _ = local_project
-    other = tmp_path / "ray"
+
+def _ray_writes_what_local_wrote(project: Path, other: Path, monkeypatch) -> None:
+    """Ray started here on 127.0.0.1 with 2 CPUs; the same cells, the same files, the same report."""
+    try:
+        import ray
+    except ImportError:
+        pytest.skip("ray is not installed (pip install 'sgf[ray]'): the Ray backend is not tested")
     other.mkdir()
     params = tiny_params(other / "params.yaml", [20], ["none", "sad"])
     team = GOOD[0].team
@@ -115,7 +112,7 @@ def test_ray_backend_writes_what_the_local_one_writes(local_project, tmp_path, m
                                             for k in a)
     reports = []
     for where in (project, other):
-        out = tmp_path / f"report-{where.name}"
+        out = other.parent / f"report-{where.name}"
         r = CliRunner().invoke(app, ["report", str(where / "data/grid/cells"), "--out", str(out),
                                      "--params", str(params)])
         assert r.exit_code == 0, r.output

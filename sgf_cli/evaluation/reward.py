@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy import stats
 
 from sgf_cli.envs import Task
 from sgf_cli.irl.batch import TransitionBatch
@@ -23,6 +22,8 @@ class Correlation:
 def correlation(learned: torch.Tensor, true: torch.Tensor) -> Correlation:
     """Pearson and Spearman correlation over (transition, agent) pairs."""
     x, y = learned.detach().double().flatten().numpy(), true.detach().double().flatten().numpy()
+    from scipy import stats  # a second of import, only where correlations are computed
+
     if x.size < 3 or np.std(x) == 0 or np.std(y) == 0:
         return Correlation(float("nan"), float("nan"), int(x.size))
     return Correlation(float(stats.pearsonr(x, y)[0]), float(stats.spearmanr(x, y)[0]), int(x.size))

@@ -19,10 +19,11 @@ from stages import train_expert
 from stages.policies import load_actor, load_policy
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(autouse=True, scope="module")
 def one_thread():
     """Small tensors: one intra-op thread (as the CLI uses); a second one waiting for a busy core
-    made these tests several times slower."""
+    made these tests several times slower. Module-wide, so the `straight` run and the resumed ones
+    share it: float sums, hence bit-exact resume, depend on the thread count."""
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

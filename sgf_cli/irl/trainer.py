@@ -133,10 +133,3 @@ class AdversarialTrainer:
         self.round = int(d["round"])
         self._last_return = float(d["last_return"])
         self.history = [dict(h) for h in d["history"]]
-
-
-def expert_transitions(task: Task, state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor,
-                       terminated: torch.Tensor, obs: torch.Tensor, next_obs: torch.Tensor) -> TransitionBatch:
-    """Demo rows as discriminator samples (the caller reads the file)."""
-    return TransitionBatch(obs.float(), action.float().clamp(-1, 1), next_obs.float(), state.float(),
-                           next_state.float(), terminated.bool())

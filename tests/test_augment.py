@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from cli_support import run_cli
 
-from sgf_cli.cli import main
 from sgf_cli.data import augment, augmented_meta, collect, read_demos, read_meta, replay, write_demos
 from sgf_cli.envs import get_task
 from sgf_cli.evaluation.rollout import scripted_policy
@@ -25,14 +25,6 @@ def small(name: str, n: int = 4):
 def demos_of(task, episodes: int = 8, with_obs: bool = True):
     pol = scripted_policy(task, torch.Generator().manual_seed(5))
     return collect(task, pol, episodes, 5, {"expert": "scripted"}, with_obs=with_obs, num_envs=8)[0]
-
-
-def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["sgf", *args])
-    with pytest.raises(SystemExit) as e:
-        main()
-    out, err = capsys.readouterr()
-    return int(e.value.code or 0), out, err
 
 
 @pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])

@@ -3,23 +3,13 @@ and bad input refused without touching outputs."""
 
 from __future__ import annotations
 
-import sys
-
 import pytest
 import torch
+from cli_support import run_cli
 
-from sgf_cli.cli import main
 from sgf_cli.data import collect, read_demos, read_meta
 from sgf_cli.envs import get_task
 from sgf_cli.evaluation.rollout import rollout, scripted_policy
-
-
-def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["sgf", *args])
-    with pytest.raises(SystemExit) as e:
-        main()
-    out, err = capsys.readouterr()
-    return int(e.value.code or 0), out, err
 
 
 def episode_ends(d) -> torch.Tensor:

@@ -88,10 +88,14 @@ def test_per_world_elements(case, g):
         close(ta[idx], task.transform_action(action, k)[idx])
 
 
-@pytest.mark.parametrize("name", TASK_NAMES)
-def test_scripted_rollouts_commute_with_the_group(name):
-    """Ten steps of the deterministic scripted laws from transformed states stay transformed."""
+LAWS = [(name, law) for name in TASK_NAMES for law in get_task(name).laws()]
+
+
+@pytest.mark.parametrize("name,law", LAWS)
+def test_scripted_rollouts_commute_with_the_group(name, law):
+    """Ten steps of every deterministic scripted law from transformed states stay transformed."""
     task = get_task(name, n_agents=5)
+    act = task.laws()[law]
     gen = torch.Generator().manual_seed(7)
     state = random_state(task, gen, 32)
     for g in G:
@@ -101,7 +105,7 @@ def test_scripted_rollouts_commute_with_the_group(name):
                 a = task.expert_action(s, torch.zeros(32, 5))
                 ag = task.expert_action(sg, torch.zeros(32, 5))
             else:
-                a, ag = task.scripted_action(s), task.scripted_action(sg)
+                a, ag = act(s), act(sg)
             close(ag, task.transform_action(a, g))
             s, *_ = task.step(s, a)
             sg, *_ = task.step(sg, ag)

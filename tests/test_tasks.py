@@ -11,7 +11,7 @@ from conftest import TASK_NAMES, random_actions, random_state
 
 from sgf_cli.envs import get_task, make, task_from_params
 from sgf_cli.envs.base import point_mass_step, select
-from sgf_cli.envs.pursuit import PursuitState
+from sgf_cli.envs.pursuit import PursuitState, cell_edges
 from sgf_cli.envs.rendezvous import RendezvousState
 from sgf_cli.envs.vicsek import VicsekState
 from sgf_cli.evaluation.rollout import random_policy, rollout, scripted_policy
@@ -198,6 +198,36 @@ def test_scripted_laws_by_hand():
     a = task.expert_action(s, torch.tensor([[0.1, 0.0]]))
     # Summed heading (1, 1): agent 0 turns +pi/4 (+ noise 0.1), agent 1 turns -pi/4.
     torch.testing.assert_close(a[0, :, 0], torch.tensor([math.pi / 4 + 0.1, -math.pi / 4]))
+
+
+def test_cornering_law_by_hand():
+    """Evader at (10, -5), pursuers at (10, 5) and (10, 20). The first's edge is y = 0 across the arena,
+    midpoint (0, 0): it heads there, not straight down at the evader. The second's bisector y = 7.5
+    lies beyond the first's: it bounds nothing, so that pursuer chases."""
+    task = get_task("pursuit", n_agents=2)
+    s = PursuitState(torch.tensor([[[10.0, 5.0], [10.0, 20.0]]]), torch.tensor([[[0.0, 0.0], [3.0, 0.0]]]),
+                     torch.tensor([[10.0, -5.0]]), torch.zeros(1, 2), torch.zeros(1, dtype=torch.long))
+    mid, length, shared = cell_edges(s.evader_pos, s.pos, task.half)
+    assert shared.tolist() == [[True, False]]
+    torch.testing.assert_close(mid[0, 0], torch.tensor([0.0, 0.0]))
+    assert float(length[0, 0]) == pytest.approx(100.0)
+    a = task.cornering_action(s)
+    chase = task.scripted_action(s)
+    torch.testing.assert_close(a[0, 1], chase[0, 1])
+    # (v_max u - 0.9 v) / (a_max dt) with u = (-2, -1)/sqrt(5): (-8.9, -4.5), clipped.
+    torch.testing.assert_close(a[0, 0], torch.tensor([-1.0, -1.0]))
+    assert set(task.laws()) == {"scripted", "cornering"} and task.teacher == "cornering"
+    assert set(get_task("rendezvous").laws()) == {"scripted"} and get_task("rendezvous").teacher == "scripted"
+
+
+def test_cornering_beats_the_chase():
+    """The cornering law captures the faster evader far more often and sooner than the chase
+    (N = 5, 32 episodes: about 100% vs 60%, return -60 vs -220)."""
+    task = get_task("pursuit", n_agents=5)
+    chase = rollout(task, lambda s, o: task.scripted_action(s), 32, seed=3)
+    corner = rollout(task, lambda s, o: task.cornering_action(s), 32, seed=3)
+    assert corner.terminated.float().mean() >= chase.terminated.float().mean() + 0.2
+    assert corner.returns.mean() >= chase.returns.mean() + 60.0
 
 
 def test_vicsek_expert_sees_only_within_r_v():

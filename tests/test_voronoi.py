@@ -1,4 +1,5 @@
-"""The batched Voronoi edge of the pursuit evader against scipy.spatial.Voronoi (DESIGN §3.3).
+"""The batched Voronoi edges of the pursuit evader's cell against scipy.spatial.Voronoi (DESIGN §3.3):
+the evader's edge with its closest pursuer (its rule) and every pursuer's edge (the cornering law).
 
 Reference: mirror the evader and its sensed pursuers across the four walls (the mirrored-points
 diagram bounds the evader's cell by the walls), take the ridge between the evader and its closest
@@ -14,10 +15,21 @@ import pytest
 import torch
 from scipy.spatial import Voronoi
 
-from sgf_cli.envs.pursuit import control_edge
+from sgf_cli.envs.pursuit import cell_edges, control_edge
 
 HALF = 50.0
 WALL = 49.999  # exact wall points coincide with their mirror images, which Qhull rejects
+
+
+def mirrored_voronoi(pts: np.ndarray) -> Voronoi:
+    """The diagram of `pts` and their images across the four walls: row k of pts keeps index k."""
+    mirrors = [pts]
+    for axis in (0, 1):
+        for wall in (HALF, -HALF):
+            q = pts.copy()
+            q[:, axis] = 2 * wall - q[:, axis]
+            mirrors.append(q)
+    return Voronoi(np.vstack(mirrors))
 
 
 def reference_edge(e: np.ndarray, p: np.ndarray, sense: float):
@@ -27,14 +39,7 @@ def reference_edge(e: np.ndarray, p: np.ndarray, sense: float):
     if sensed.size == 0:
         return None
     c = sensed[np.argmin(d[sensed])]
-    pts = np.vstack([e, p[sensed]])
-    mirrors = [pts]
-    for axis in (0, 1):
-        for wall in (HALF, -HALF):
-            q = pts.copy()
-            q[:, axis] = 2 * wall - q[:, axis]
-            mirrors.append(q)
-    vor = Voronoi(np.vstack(mirrors))
+    vor = mirrored_voronoi(np.vstack([e, p[sensed]]))
     ci = 1 + int(np.flatnonzero(sensed == c)[0])
     ridge = [k for k, rp in enumerate(vor.ridge_points.tolist()) if sorted(rp) == [0, ci]]
     assert len(ridge) == 1
@@ -109,3 +114,35 @@ def test_reference_sanity():
     assert c == 0
     assert L_r == pytest.approx(100.0, abs=1e-9)
     assert l == pytest.approx(40.0, abs=1e-9)
+
+
+def reference_cell_edges(e: np.ndarray, p: np.ndarray, sense: float) -> dict[int, tuple[np.ndarray, float]]:
+    """{pursuer index: (edge midpoint, edge length)} for the sensed pursuers that bound the cell."""
+    sensed = np.flatnonzero(np.linalg.norm(p - e, axis=1) <= sense)
+    vor = mirrored_voronoi(np.vstack([e, p[sensed]]))
+    out = {}
+    for (i, j), verts in zip(vor.ridge_points.tolist(), vor.ridge_vertices, strict=True):
+        if 0 in (i, j) and 1 <= i + j <= len(sensed):  # between the evader and a pursuer, not a mirror
+            a, b = vor.vertices[verts[0]], vor.vertices[verts[1]]
+            out[int(sensed[i + j - 1])] = (0.5 * (a + b), float(np.linalg.norm(a - b)))
+    return out
+
+
+@pytest.mark.parametrize("sense", [math.inf, 40.0])
+def test_cell_edges_match_scipy(sense):
+    """Which pursuers bound the evader's cell, and where their edges' midpoints lie."""
+    checked = shared_seen = 0
+    for e, p in configurations(seed=11 if math.isinf(sense) else 12, count=300):
+        ref = reference_cell_edges(e, p, sense)
+        mid, length, shared = (x[0].numpy() for x in cell_edges(torch.tensor(e[None]), torch.tensor(p[None]),
+                                                                 HALF, sense))
+        for j in range(len(p)):
+            if j in ref and ref[j][1] > 1e-6:
+                assert shared[j]
+                np.testing.assert_allclose(mid[j], ref[j][0], atol=1e-6)
+                assert length[j] == pytest.approx(ref[j][1], abs=1e-6)
+                shared_seen += 1
+            elif j not in ref:
+                assert not shared[j] or length[j] < 1e-6
+            checked += 1
+    assert checked >= 1000 and shared_seen >= 300

@@ -51,6 +51,7 @@ class Task(ABC):
     name: ClassVar[str]
     exact_group_n: ClassVar[int] = 4  # the square arena centred at the origin is D4-symmetric
     may_be_infinite: ClassVar[tuple[str, ...]] = ()
+    teacher: ClassVar[str] = "scripted"  # the law (see `laws`) a learned expert is warm-started from
 
     n_agents: int = 10
 
@@ -146,6 +147,11 @@ class Task(ABC):
     @abstractmethod
     def scripted_action(self, state: Any, generator: torch.Generator | None = None) -> torch.Tensor:
         """The task's scripted law or rule, [B, N, act_dim]."""
+
+    def laws(self) -> dict[str, Callable[..., torch.Tensor]]:
+        """The task's hand-written policies by name, each (state, generator) -> [B, N, act_dim]:
+        what `--policy NAME` and `--expert NAME` accept. Always holds 'scripted'."""
+        return {"scripted": self.scripted_action}
 
     def random_action(self, state: Any, generator: torch.Generator | None = None) -> torch.Tensor:
         b = self.global_state(state).shape[0]

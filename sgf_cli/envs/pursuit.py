@@ -9,8 +9,10 @@ the constraints, with no polygon clipping loop.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import ClassVar
 
 import torch
 
@@ -54,21 +56,55 @@ def control_edge(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sens
     dxi = dist.gather(1, c).clamp_min(1e-12)
     vx, vy = -(cy / dxi), cx / dxi  # eta_v: eta_h = xi / |xi| rotated by +90 degrees
     mx, my = ex + 0.5 * cx, ey + 0.5 * cy
-    # Half-planes n.x <= b: bisectors against the other sensed pursuers, then the four walls
-    # (normals (1, 0), (-1, 0), (0, 1), (0, -1), bound `half`). A pursuer on the very spot of c (both
-    # clipped into a corner) repeats c's bisector: leave it out.
-    nb = xx * (ex + 0.5 * xx) + xy * (ey + 0.5 * xy)
+    # A pursuer on the very spot of c (both clipped into a corner) repeats c's bisector: leave it out.
     active = seen & ~((xx == cx) & (xy == cy))
-    active = torch.cat([active, active.new_ones(active.shape[0], 4)], dim=1)
-    # Along m + t*eta_v each constraint reads t*(n.eta_v) <= b - n.m.
-    slope = torch.cat([xx * vx + xy * vy, vx, -vx, vy, -vy], dim=1)
-    room = torch.cat([nb - (xx * mx + xy * my), half - mx, half + mx, half - my, half + my], dim=1)
+    t_lo, t_hi, _ = _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half)
+    t_hi, t_lo = t_hi[:, 0].clamp(min=0.0), t_lo[:, 0].clamp(max=0.0)  # m lies on the edge; guard rounding
+    return torch.cat([cx, cy], dim=1), t_hi - t_lo, -t_lo, seen.any(dim=-1)
+
+
+def cell_edges(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sense: float = math.inf):
+    """Every pursuer's edge of the evader's Voronoi cell (the cell of control_edge).
+
+    Returns (mid [B, N, 2], length [B, N], shared [B, N] bool): the edge's midpoint and length, and
+    whether pursuer j's bisector bounds the cell at all (it must be sensed and not be crowded out).
+    """
+    ex, ey = evader[:, 0:1], evader[:, 1:2]
+    xx, xy = pursuers[..., 0] - ex, pursuers[..., 1] - ey
+    dist = (xx * xx + xy * xy).sqrt()
+    seen = dist <= sense
+    vx, vy = -(xy / dist.clamp_min(1e-12)), xx / dist.clamp_min(1e-12)
+    mx, my = ex + 0.5 * xx, ey + 0.5 * xy
+    # Line j against every other sensed pursuer k; one on the very spot of j repeats j's bisector.
+    same = (xx[:, :, None] == xx[:, None, :]) & (xy[:, :, None] == xy[:, None, :])
+    t_lo, t_hi, blocked = _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, seen[:, None, :] & ~same, half)
+    shared = seen & (dist > 0) & (t_hi > t_lo) & ~blocked
+    t_mid = torch.where(shared, 0.5 * (t_lo + t_hi), 0.0)
+    mid = torch.stack([mx + t_mid * vx, my + t_mid * vy], dim=-1)
+    return mid, torch.where(shared, t_hi - t_lo, 0.0), shared
+
+
+def _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half: float):
+    """Where the lines m + t*eta_v ([B, K]) run inside the evader's cell: (t_lo, t_hi, blocked), [B, K].
+
+    The cell is the square |x|, |y| <= half cut by the bisector half-planes n.x <= b against the
+    pursuers at offsets (xx, xy) [B, N] from the evader (ex, ey) [B, 1] where `active` ([B, N] or
+    [B, K, N]). Along a line each constraint reads t*(n.eta_v) <= b - n.m: one batched min/max.
+    The line misses the cell where t_lo > t_hi or `blocked` (a parallel constraint with no room).
+    """
+    xx, xy, mx, my, vx, vy = xx[:, None], xy[:, None], mx[..., None], my[..., None], vx[..., None], vy[..., None]
+    nb = xx * (ex[..., None] + 0.5 * xx) + xy * (ey[..., None] + 0.5 * xy)
+    # the walls: normals (1, 0), (-1, 0), (0, 1), (0, -1), bound `half`
+    slope = torch.cat([(xx * vx + xy * vy).expand(-1, vx.shape[1], -1), vx, -vx, vy, -vy], dim=-1)
+    room = torch.cat([nb - (xx * mx + xy * my), half - mx, half + mx, half - my, half + my], dim=-1)
+    active = active if active.dim() == 3 else active[:, None]
+    active = torch.cat([active.expand(-1, slope.shape[1], -1), active.new_ones(*slope.shape[:2], 4)], dim=-1)
     eps = 1e-9
     t_ratio = room / torch.where(slope.abs() > eps, slope, 1.0)
     t_hi = t_ratio.masked_fill(~(active & (slope > eps)), math.inf).amin(dim=-1)
     t_lo = t_ratio.masked_fill(~(active & (slope < -eps)), -math.inf).amax(dim=-1)
-    t_hi, t_lo = t_hi.clamp(min=0.0), t_lo.clamp(max=0.0)  # m lies on the edge; guard rounding
-    return torch.cat([cx, cy], dim=1), t_hi - t_lo, -t_lo, seen.any(dim=-1)
+    blocked = (active & (slope.abs() <= eps) & (room < 0)).any(dim=-1)
+    return t_lo, t_hi, blocked
 
 
 def evader_direction(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sense: float = math.inf):
@@ -88,6 +124,7 @@ def evader_direction(evader: torch.Tensor, pursuers: torch.Tensor, half: float, 
 @dataclass(frozen=True)
 class Pursuit(Task):
     name = "pursuit"
+    teacher: ClassVar[str] = "cornering"
     may_be_infinite = ("sense_radius",)
 
     n_agents: int = 10
@@ -180,6 +217,21 @@ class Pursuit(Task):
 
     def scripted_action(self, state: PursuitState, generator: torch.Generator | None = None) -> torch.Tensor:
         """Steer the velocity straight at the evader (plain acceleration overshoots)."""
-        to_e = state.evader_pos[:, None, :] - state.pos
-        u = to_e / to_e.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        return self._steer(state, state.evader_pos[:, None, :])
+
+    def cornering_action(self, state: PursuitState, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Zhou et al.'s (2016) pursuer rule, the counterpart of the evader's: a pursuer whose bisector
+        bounds the evader's Voronoi cell heads for the midpoint of that edge, shrinking the cell from
+        all sides at once; the others head for the evader. Much stronger than the chase (it corners
+        the faster evader), and what a trained expert is warm-started from."""
+        mid, _, shared = cell_edges(state.evader_pos, state.pos, self.half, self.sense_radius)
+        return self._steer(state, torch.where(shared[..., None], mid, state.evader_pos[:, None, :]))
+
+    def laws(self) -> dict[str, Callable[..., torch.Tensor]]:
+        return {**super().laws(), "cornering": self.cornering_action}
+
+    def _steer(self, state: PursuitState, target: torch.Tensor) -> torch.Tensor:
+        """Accelerate so the velocity becomes v_max towards `target` [B, N or 1, 2]."""
+        to = target - state.pos
+        u = to / to.norm(dim=-1, keepdim=True).clamp_min(1e-9)
         return ((self.v_max * u - (1.0 - self.damping) * state.vel) / (self.a_max * self.dt)).clamp(-1.0, 1.0)

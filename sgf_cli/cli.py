@@ -60,7 +60,8 @@ def _task_cfg(params: Path | None, sets: list[str] | None, task: str | None, n_a
 def rollout(
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
-    policy: Annotated[str, typer.Option(help="scripted | random, or a trained checkpoint.")] = "scripted",
+    policy: Annotated[str, typer.Option(help="scripted | random | another law of the task (pursuit: cornering), "
+                                        "or a trained checkpoint.")] = "scripted",
     episodes: Annotated[int, typer.Option(help="Episodes to run.")] = 20,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     params: ParamsOpt = None,
@@ -122,7 +123,10 @@ def train_expert(
     set_: SetOpt = None,
 ) -> None:
     """Train an expert with MAPPO on the task's true reward (or take the scripted rule), evaluate it
-    beside the scripted and random policies, and write it where `sgf collect --expert` reads it."""
+    beside the task's laws and the random policy, and write it where `sgf collect --expert` reads it.
+
+    MAPPO starts from a DAgger fit to the task's teacher law (train_expert.warm_start: pursuit's
+    cornering law, else the scripted one) and fine-tunes it on the true reward."""
     from sgf_cli.config import TrainExpertConfig, load
     from stages import train_expert as stage
 
@@ -138,7 +142,8 @@ def collect(
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
     expert: Annotated[str | None, typer.Option(
-        help="'scripted' (the task's law or rule, the Vicsek rule with its noise), 'random', or a trained "
+        help="'scripted' (the task's law or rule, the Vicsek rule with its noise), another law of the task "
+        "(pursuit: 'cornering'), 'random', or a trained "
         "checkpoint (a folder with policy.pt or expert.json, or a policy.pt file; deterministic actions) "
         "(collect.expert).")] = None,
     episodes: Annotated[int | None, typer.Option(help="Whole episodes to record (collect.episodes).")] = None,

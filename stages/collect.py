@@ -11,14 +11,15 @@ from tqdm import tqdm
 from sgf_cli import __version__
 from sgf_cli.config import CollectConfig, TaskConfig, make_task
 from sgf_cli.data import collect, file_sha256, write_demos
+from sgf_cli.envs import Task
 from sgf_cli.errors import SgfError
 from stages.io import atomic_file
-from stages.policies import load_policy, resolve
+from stages.policies import is_builtin, load_policy, resolve
 
 
-def expert_hash(spec: str) -> str:
+def expert_hash(spec: str, task: Task) -> str:
     """sha256 of the file the policy comes from (policy.pt or expert.json), or the built-in's name."""
-    return spec if spec in ("scripted", "random") else file_sha256(resolve(spec))
+    return spec if is_builtin(spec, task) else file_sha256(resolve(spec))
 
 
 def run(task_cfg: TaskConfig, cfg: CollectConfig, out: str | Path) -> dict:
@@ -30,8 +31,8 @@ def run(task_cfg: TaskConfig, cfg: CollectConfig, out: str | Path) -> dict:
     # seed + 1 seeds the rule's noise (or sampling) as `sgf rollout` does, so the episodes are the ones it scores.
     policy = load_policy(cfg.expert, task, deterministic=cfg.deterministic, seed=cfg.seed + 1)
     producer = {"sgf_version": __version__, "stage": "collect", "expert": cfg.expert,
-                "expert_sha256": expert_hash(cfg.expert), "deterministic": cfg.deterministic, "seed": cfg.seed}
-    if cfg.expert not in ("scripted", "random"):
+                "expert_sha256": expert_hash(cfg.expert, task), "deterministic": cfg.deterministic, "seed": cfg.seed}
+    if not is_builtin(cfg.expert, task):
         producer["expert_file"] = resolve(cfg.expert).name  # policy.pt, or expert.json (a scripted rule)
     t0 = time.perf_counter()
     with tqdm(total=cfg.episodes, desc=f"collect {task.name} N={task.n_agents}", unit="ep", leave=False) as bar:

@@ -1,6 +1,7 @@
 """The one policy loader every stage uses: a spec string -> a Policy for a given task.
 
     load_policy("scripted", task)            # the task's scripted law or rule
+    load_policy("cornering", task)           # any other law the task has (Task.laws: pursuit's cornering)
     load_policy("random", task)
     load_policy("data/experts/rendezvous-n5", task)   # a folder holding policy.pt or expert.json
     load_policy("runs/x/policy.pt", task)             # a policy file
@@ -26,6 +27,11 @@ from sgf_cli.marl import GaussianActor, actor_policy, load_policy_file
 
 SCRIPTED_KIND = "scripted"
 _HELP = "expected scripted, random, a folder holding policy.pt or expert.json, or a policy.pt file"
+
+
+def is_builtin(spec: str, task: Task) -> bool:
+    """A policy with no file behind it: 'random' or one of the task's laws."""
+    return spec == "random" or spec in task.laws()
 
 
 def resolve(spec: str) -> Path:
@@ -58,8 +64,8 @@ def load_policy(spec: str, task: Task, deterministic: bool = True, seed: int = 0
     """A Policy (state, obs) -> action for `task`. Learned policies act with their mean action
     unless deterministic=False; `seed` seeds sampling and the scripted rule's noise."""
     gen = torch.Generator().manual_seed(int(seed))
-    if spec == "scripted":
-        return scripted_policy(task, gen)
+    if spec in task.laws():
+        return scripted_policy(task, gen, spec)
     if spec == "random":
         return random_policy(task, gen)
     path = resolve(spec)

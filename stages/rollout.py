@@ -2,27 +2,19 @@
 
 from __future__ import annotations
 
-import torch
 import typer
 
 from sgf_cli.config import TaskConfig, make_task
 from sgf_cli.errors import SgfError
-from sgf_cli.evaluation.rollout import random_policy, rollout, scripted_policy
+from sgf_cli.evaluation.rollout import rollout
+from stages.policies import load_policy
 
 
 def run(task_cfg: TaskConfig, policy: str, episodes: int, seed: int) -> dict:
     if episodes < 1:
         raise SgfError(f"episodes: must be at least 1, got {episodes}")
     task = make_task(task_cfg)
-    gen = torch.Generator().manual_seed(seed + 1)
-    if policy == "scripted":
-        pol = scripted_policy(task, gen)
-    elif policy == "random":
-        pol = random_policy(task, gen)
-    else:
-        from stages.policies import load_policy
-
-        pol = load_policy(policy, task)
+    pol = load_policy(policy, task, seed=seed + 1)
     res = rollout(task, pol, episodes, seed).summary()
     line = (f"{task.name:<10} N={task.n_agents:<3} {policy:<9} return {res['return_mean']:9.2f} "
             f"± {res['return_std']:6.2f} over {episodes} episodes, mean length {res['length_mean']:.0f}")

@@ -15,8 +15,10 @@ from sgf_cli.envs import Task, VecEnv
 Policy = Callable[[Any, torch.Tensor], torch.Tensor]
 
 
-def scripted_policy(task: Task, generator: torch.Generator | None = None) -> Policy:
-    return lambda state, obs: task.scripted_action(state, generator)
+def scripted_policy(task: Task, generator: torch.Generator | None = None, law: str = "scripted") -> Policy:
+    """One of the task's hand-written laws (`Task.laws`): its scripted law unless named."""
+    act = task.laws()[law]
+    return lambda state, obs: act(state, generator)
 
 
 def random_policy(task: Task, generator: torch.Generator | None = None) -> Policy:

@@ -26,12 +26,17 @@ train_expert:
   value_clip: 0.0                     # in normalised value units (0: off; 0.2 stalled the critic, measured)
   entropy_coef: 0.0
   max_grad_norm: 0.5
-  hidden: 64                          # actor: `layers` tanh layers of this width
-  layers: 2
+  hidden: 128                         # actor: `layers` tanh layers of this width (pursuit's cornering law
+  layers: 3                           # is a hard fit)
   critic_hidden: 64
   log_std_init: -1.2                  # exploration around the warm start: std 0.3
-  warm_start: scripted                # scripted: fit the actor to the task's law first (DAgger), then MAPPO | none
-  warm_start_steps: 250               # env steps of every world per DAgger round of the warm start
+  warm_start: auto                    # fit the actor to a law first (DAgger), then MAPPO: auto = the task's teacher
+                                      # (pursuit: cornering, else scripted) | scripted | cornering | none
+  warm_start_rounds: 12               # DAgger rounds of the warm start
+  warm_start_samples: 80000           # agent-steps per round (worlds = samples / (steps * N)): the cornering
+                                      # law needs about 1 M in all (N = 4: -96 with 1 M, -148 with 0.4 M)
+  warm_start_steps: 250               # env steps of every world per round
+  warm_start_epochs: 40               # training per round, in passes over one round's worth of samples
   critic_warmup: 10                   # first iterations that train only the critic (so a warm start is not undone)
   seed: 0
   checkpoint_every: 10                # iterations between checkpoints (and always at the end)

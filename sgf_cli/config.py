@@ -41,12 +41,15 @@ class TrainExpertConfig:
     value_clip: float = 0.0  # in normalised value units (0: off; 0.2 stalled the critic, measured)
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
-    hidden: int = 64  # actor: `layers` tanh layers of this width
-    layers: int = 2
+    hidden: int = 128  # actor: `layers` tanh layers of this width
+    layers: int = 3
     critic_hidden: int = 64
     log_std_init: float = -1.2  # exploration around the warm start: std 0.3
-    warm_start: str = "scripted"  # scripted: fit the actor to the task's law first (DAgger), then MAPPO | none
-    warm_start_steps: int = 250  # env steps of every world per DAgger round of the warm start
+    warm_start: str = "auto"  # DAgger fit to a law, then MAPPO: auto (the task's teacher) | a law | none
+    warm_start_rounds: int = 12  # DAgger rounds of the warm start
+    warm_start_samples: int = 80_000  # agent-steps per round: worlds = samples / (steps * N), so any N gets as many
+    warm_start_steps: int = 250  # env steps of every world per round
+    warm_start_epochs: int = 40  # minibatch passes per round, in units of the round's new samples
     critic_warmup: int = 10  # first iterations that train only the critic (so a warm start is not undone)
     seed: int = 0
     checkpoint_every: int = 10  # iterations between checkpoints (and always at the end)

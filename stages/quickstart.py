@@ -33,7 +33,9 @@ GRID_ROOT = str(OUT / "grid")
 # The embedded default: the dataclass defaults with a short budget (minutes, not hours).
 QUICK: dict[str, dict] = {
     "task": {"name": "rendezvous", "n_agents": 5},
-    "train_expert": {"iterations": 50, "eval_episodes": 50},
+    # rendezvous' PD law is an easy fit: a small actor and a short warm start (the defaults suit pursuit)
+    "train_expert": {"iterations": 50, "eval_episodes": 50, "hidden": 64, "layers": 2, "warm_start_rounds": 4,
+                     "warm_start_samples": 20000},
     "collect": {"episodes": 20},
     "train": {"algo": "ma-airl", "n_demos": 100, "iterations": 30},
     "evaluate": {"episodes": 50},

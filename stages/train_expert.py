@@ -40,7 +40,6 @@ from stages.policies import SCRIPTED_KIND
 
 CHECKPOINT_FORMAT = "sgf-train-expert/1"
 EXPERTS = ("auto", "mappo", "scripted")
-WARM_STARTS = ("scripted", "none")
 DEFAULT_EXPERT = {"vicsek": "scripted"}  # the Vicsek rule is the expert (DESIGN §3.4); the others train
 # Parameters that may change when a run is resumed: they do not alter what one iteration computes.
 RESUMABLE = {"iterations", "checkpoint_every", "eval_episodes", "eval_seed", "expert"}
@@ -67,12 +66,23 @@ def which_expert(cfg: TrainExpertConfig, task: Task) -> str:
     return DEFAULT_EXPERT.get(task.name, "mappo") if cfg.expert == "auto" else cfg.expert
 
 
+def warm_start_law(cfg: TrainExpertConfig, task: Task) -> str | None:
+    """The law the actor imitates before MAPPO (None: a cold start)."""
+    if cfg.warm_start == "none":
+        return None
+    law = task.teacher if cfg.warm_start == "auto" else cfg.warm_start
+    if law not in task.laws():
+        choices = ", ".join(["auto", "none", *task.laws()])
+        raise SgfError(f"train_expert.warm_start: unknown {cfg.warm_start!r} for {task.name}; choose one of {choices}")
+    return law
+
+
 def run(task_cfg: TaskConfig, cfg: TrainExpertConfig, out: Path, resume: bool = False) -> dict[str, Any]:
     task = make_task(task_cfg)
     expert = which_expert(cfg, task)
-    if cfg.warm_start not in WARM_STARTS:
-        raise SgfError(f"train_expert.warm_start: unknown {cfg.warm_start!r}; choose one of {', '.join(WARM_STARTS)}")
-    for name in ("iterations", "checkpoint_every", "eval_episodes", "warm_start_steps"):
+    warm_start_law(cfg, task)
+    for name in ("iterations", "checkpoint_every", "eval_episodes", "warm_start_rounds", "warm_start_samples",
+                 "warm_start_steps", "warm_start_epochs"):
         if getattr(cfg, name) < 1:
             raise SgfError(f"train_expert.{name}: must be at least 1, got {getattr(cfg, name)}")
     out = Path(out)
@@ -121,10 +131,9 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
             shutil.rmtree(work)
         trainer = Mappo(task, mcfg, seed=cfg.seed)
         warm = {}
-        if cfg.warm_start == "scripted":
-            typer.echo(f"warm start: fitting the actor to the {task.name} scripted law", err=True)
-            warm = imitate(trainer.actor, task, scripted_policy(task, torch.Generator().manual_seed(cfg.seed)),
-                           ImitationConfig(steps=cfg.warm_start_steps), generator=trainer.generator)
+        law = warm_start_law(cfg, task)
+        if law is not None:
+            warm = _warm_start(trainer, task, cfg, law)
     work.mkdir(parents=True, exist_ok=True)
     write_json(work / "config.json", _config_json(task, cfg))
     live = _live(work, trainer.history)
@@ -147,6 +156,23 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
     shutil.rmtree(work, ignore_errors=True)
     _echo_summary(task, metrics, out)
     return metrics
+
+
+def _warm_start(trainer: Mappo, task: Task, cfg: TrainExpertConfig, law: str) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    teacher = scripted_policy(task, torch.Generator().manual_seed(cfg.seed), law)
+    worlds = max(1, round(cfg.warm_start_samples / (cfg.warm_start_steps * task.n_agents)))
+    icfg = ImitationConfig(rounds=cfg.warm_start_rounds, num_envs=worlds, steps=cfg.warm_start_steps,
+                           epochs=cfg.warm_start_epochs)
+    with tqdm(total=icfg.rounds, desc=f"warm start: DAgger on the {law} law", unit="round", file=sys.stderr,
+              dynamic_ncols=True) as bar:
+        def tick(mse: float) -> None:
+            bar.set_postfix({"mse": f"{mse:.3f}"}, refresh=False)
+            bar.update(1)
+
+        fit = imitate(trainer.actor, task, teacher, icfg, generator=trainer.generator, progress=tick)
+    return {"law": law, **fit}
 
 
 def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path,
@@ -244,8 +270,8 @@ def _learning_curve(history: list[dict[str, float]], metrics: dict, path: Path, 
     rets = [h["episode_return"] for h in history]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
     ax.plot(steps, rets, label="MAPPO (training episodes)", color="C0")
-    for name, color in (("scripted", "C2"), ("random", "C3")):
-        ax.axhline(metrics["eval"][name]["return_mean"], ls="--", color=color, label=f"{name} (eval)")
+    for i, name in enumerate([*task.laws(), "random"]):
+        ax.axhline(metrics["eval"][name]["return_mean"], ls="--", color=f"C{i + 2}", label=f"{name} (eval)")
     ax.axhline(metrics["eval"]["mappo"]["return_mean"], ls=":", color="C0", label="MAPPO (eval, mean action)")
     ax.set_xlabel("env steps (all worlds)")
     ax.set_ylabel("episode return")
@@ -269,7 +295,8 @@ def _metrics(task: Task, cfg: TrainExpertConfig, trainer: Mappo | None, expert: 
     policies: dict[str, Policy] = {}
     if trainer is not None:
         policies["mappo"] = trainer.policy(deterministic=True)
-    policies["scripted"] = scripted_policy(task, gen)
+    for law in task.laws():
+        policies[law] = scripted_policy(task, gen, law)
     policies["random"] = random_policy(task, gen)
     ev = {name: rollout(task, pol, cfg.eval_episodes, seed=cfg.eval_seed).summary() for name, pol in policies.items()}
     if task.name == "pursuit":

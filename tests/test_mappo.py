@@ -194,8 +194,10 @@ def test_warm_start_copies_the_teacher():
 
     task = get_task("rendezvous", n_agents=3, max_steps=50)
     actor = GaussianActor(task.obs_dim, task.act_dim, (64, 64), generator=torch.Generator().manual_seed(0))
-    stats = imitate(actor, task, scripted_policy(task), ImitationConfig(rounds=2, num_envs=8, steps=50, epochs=20,
-                                                                        batch=512), torch.Generator().manual_seed(0))
+    icfg = ImitationConfig(rounds=2, num_envs=8, steps=50, epochs=60, batch=512, lr=3e-3)
+    rounds = []
+    stats = imitate(actor, task, scripted_policy(task), icfg, torch.Generator().manual_seed(0), progress=rounds.append)
+    assert len(rounds) == 2 and rounds[-1] == stats["imitation_mse"]
     assert stats["imitation_mse"] < 0.01 and stats["imitation_samples"] == 2 * 8 * 50 * 3
     policy = lambda s, o: actor(o).clamp(-1, 1).detach()  # noqa: E731
     law = rollout(task, scripted_policy(task), 30, seed=5).summary()["return_mean"]

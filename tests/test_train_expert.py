@@ -35,7 +35,8 @@ TASK = TaskConfig(name="rendezvous", n_agents=3, params={"max_steps": 12})
 # result must survive a checkpoint; elsewhere it is off to keep the file fast.
 CFG = TrainExpertConfig(iterations=4, num_envs=4, rollout_steps=8, epochs=2, minibatches=2, hidden=16,
                         critic_hidden=16, checkpoint_every=2, eval_episodes=6, critic_warmup=1,
-                        warm_start_steps=20)
+                        warm_start_rounds=2, warm_start_samples=480, warm_start_steps=20,
+                        warm_start_epochs=200)
 COLD = dataclasses.replace(CFG, warm_start="none")
 
 
@@ -63,7 +64,8 @@ def test_outputs(straight):
     assert m["iterations"] == 4 and m["env_steps"] == 4 * 4 * 8
     assert set(m["eval"]) == {"mappo", "scripted", "random"}
     assert m["eval"]["mappo"]["episodes"] == 6 and m["agent_steps_per_s"] > 0
-    assert m["warm_start"]["kind"] == "scripted" and 0 <= m["warm_start"]["imitation_mse"] < 0.5
+    assert m["warm_start"]["kind"] == "auto" and m["warm_start"]["law"] == "scripted"  # rendezvous' teacher
+    assert 0 <= m["warm_start"]["imitation_mse"] < 0.5
     assert (straight / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     logged = (straight / "dvclive" / "plots" / "metrics" / "train" / "entropy.tsv").read_text().splitlines()
     assert len(logged) == 1 + 4  # header + one row per iteration
@@ -134,6 +136,10 @@ def test_bad_resume_and_expert(tmp_path):
         train_expert.run(TASK, dataclasses.replace(CFG, expert="ppo"), out)
     with pytest.raises(SgfError, match="train_expert.warm_start: unknown 'bc'"):
         train_expert.run(TASK, dataclasses.replace(CFG, warm_start="bc"), out)
+    with pytest.raises(SgfError, match="unknown 'cornering' for rendezvous; choose one of auto, none, scripted$"):
+        train_expert.run(TASK, dataclasses.replace(CFG, warm_start="cornering"), out)
+    with pytest.raises(SgfError, match="train_expert.warm_start_rounds: must be at least 1"):
+        train_expert.run(TASK, dataclasses.replace(CFG, warm_start_rounds=0), out)
     assert not out.exists()
     bad = tmp_path / "bad"
     bad.mkdir()
@@ -201,3 +207,14 @@ def test_load_policy_refuses_another_task(straight, tmp_path):
     s = task.reset(torch.Generator().manual_seed(0), 1)
     assert torch.equal(load_policy("scripted", task)(s, task.observe(s)), task.scripted_action(s))
     assert load_policy("random", task)(s, task.observe(s)).shape == (1, 3, 2)
+
+
+def test_pursuit_warm_starts_from_the_cornering_law(tmp_path):
+    """auto picks the task's teacher; the evaluation puts the expert beside every law of the task."""
+    task = TaskConfig(name="pursuit", n_agents=2, params={"max_steps": 15})
+    cfg = dataclasses.replace(CFG, iterations=1, checkpoint_every=1, eval_episodes=4)
+    m = train_expert.run(task, cfg, tmp_path / "expert")
+    # 480 agent-steps a round: 12 worlds of 2 pursuers for 20 steps
+    assert m["warm_start"]["law"] == "cornering" and m["warm_start"]["imitation_samples"] == 2 * 480
+    assert set(m["eval"]) == {"mappo", "scripted", "cornering", "random"}
+    assert 0.0 <= m["capture_rate"] <= 1.0

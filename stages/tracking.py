@@ -10,15 +10,29 @@ from pathlib import Path
 from stages.io import atomic_file
 
 
+def _live(directory: Path, resume: bool):
+    """A dvclive Live that only writes its files. Its DVC discovery is skipped: outside a DVC repo it
+    runs `dvc init` in the enclosing Git repo (staging .dvc/ there), and in a Git repo without a commit
+    it fails (SCMError "Empty git repo"); we save no DVC experiment and write no dvc.yaml anyway."""
+    import logging
+
+    from dvclive import Live
+
+    class FilesOnly(Live):
+        def _init_dvc(self) -> None:
+            pass
+
+    logging.getLogger("dvclive").setLevel(logging.ERROR)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return FilesOnly(dir=str(directory), resume=resume, save_dvc_exp=False, dvcyaml=None)
+
+
 class Tracker:
     """dvclive logging of scalar metrics, one step per iteration (resumable)."""
 
     def __init__(self, directory: Path, resume: bool = False):
-        from dvclive import Live
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            self.live = Live(dir=str(directory), resume=resume, save_dvc_exp=False, dvcyaml=None)
+        self.live = _live(directory, resume)
 
     def log(self, stats: dict[str, float]) -> None:
         for k, v in stats.items():

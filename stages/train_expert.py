@@ -37,6 +37,7 @@ from sgf_cli.marl.policy import read_torch_file, save_policy
 from sgf_cli.marl.pretrain import ImitationConfig, imitate
 from stages.io import atomic_dir, atomic_file, write_json
 from stages.policies import SCRIPTED_KIND
+from stages.tracking import Tracker
 
 CHECKPOINT_FORMAT = "sgf-train-expert/1"
 EXPERTS = ("auto", "mappo", "scripted")
@@ -149,7 +150,7 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
         write_json(work / "metrics.json", metrics)
         _learning_curve(trainer.history, metrics, work / "learning_curve.png", task)
     finally:
-        live.end()
+        live.close()
     with atomic_dir(out) as tmp:
         for entry in work.iterdir():
             os.replace(entry, tmp / entry.name)
@@ -207,7 +208,7 @@ def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path,
     return trainer, source, dict(ckpt.get("warm_start") or {})
 
 
-def _loop(trainer: Mappo, cfg: TrainExpertConfig, work: Path, live: Any, warm: dict) -> None:
+def _loop(trainer: Mappo, cfg: TrainExpertConfig, work: Path, live: Tracker, warm: dict) -> None:
     from tqdm import tqdm
 
     bar = tqdm(total=cfg.iterations, initial=trainer.iteration, desc=f"mappo {trainer.task.name}", unit="it",
@@ -237,27 +238,18 @@ def _save_checkpoint(trainer: Mappo, cfg: TrainExpertConfig, work: Path, warm: d
 # -- logging and figures -------------------------------------------------------------------------
 
 
-def _live(work: Path, history: list[dict[str, float]]) -> Any:
+def _live(work: Path, history: list[dict[str, float]]) -> Tracker:
     """A dvclive logger in work/dvclive, refilled from the checkpoint's history on resume (so the
     log matches the weights even if the killed run logged further than its last checkpoint)."""
-    import logging
-
-    logging.getLogger("dvclive").setLevel(logging.ERROR)
-    from dvclive import Live
-
     shutil.rmtree(work / "dvclive", ignore_errors=True)
-    live = Live(str(work / "dvclive"), save_dvc_exp=False, dvcyaml=None)
+    live = Tracker(work / "dvclive")
     for stats in history:
         _log_live(live, stats)
     return live
 
 
-def _log_live(live: Any, stats: dict[str, float]) -> None:
-    for key in CURVE_KEYS:
-        v = stats.get(key)
-        if v is not None and math.isfinite(v):
-            live.log_metric(f"train/{key}", float(v))
-    live.next_step()
+def _log_live(live: Tracker, stats: dict[str, float]) -> None:
+    live.log({f"train/{key}": stats[key] for key in CURVE_KEYS if key in stats})
 
 
 def _learning_curve(history: list[dict[str, float]], metrics: dict, path: Path, task: Task) -> None:

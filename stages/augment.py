@@ -48,7 +48,7 @@ def run(cfg: AugmentConfig, src: str | Path, out: str | Path, expect: TaskConfig
     # The rows --check replays, drawn up front and picked from each batch as it is written.
     gen = torch.Generator().manual_seed(cfg.seed)
     picks = torch.randperm(out_meta.rows, generator=gen)[: cfg.check].sort().values
-    checked = []
+    checked, sources = [], []
     with atomic_file(out) as tmp, DemoWriter(tmp, out_meta) as writer:
         for start in tqdm(range(0, len(demos), CHUNK), desc=f"augment {group.name}", unit="batch", leave=False):
             part = augment(demos.rows(slice(start, start + CHUNK)), task, group, out_meta)
@@ -57,9 +57,10 @@ def run(cfg: AugmentConfig, src: str | Path, out: str | Path, expect: TaskConfig
             mine = picks[(picks >= lo) & (picks < lo + len(part))] - lo
             if mine.numel():
                 checked.append(part.rows(mine))
-        check = replay(task, concat(checked)) if checked else None
-        if check is not None and exact and check.state > EXACT_TOLERANCE:
-            raise SgfError(f"augment: replayed images deviate by {check.state:.3g} from their next states "
+                sources.append(part.rows(mine - mine % group.order))  # each source row leads its images
+        check = replay(task, concat(checked), concat(sources)) if checked else None
+        if check is not None and exact and check.excess > EXACT_TOLERANCE:
+            raise SgfError(f"augment: replayed images deviate by {check.excess:.3g} more than their source rows "
                            f"(exact {group.name} should give ~1e-6); no file written")
     seconds = time.perf_counter() - t0
     peak = _peak_rss_mib()
@@ -69,7 +70,9 @@ def run(cfg: AugmentConfig, src: str | Path, out: str | Path, expect: TaskConfig
         typer.echo(f"note: extra columns {', '.join(dropped)} are not transformable and were left out", err=True)
     if check is not None:
         typer.echo(f"check: {check.rows} random augmented transitions replayed: max |step(s,a) - s'| "
-                   f"{check.state:.3g}, max |reward diff| {check.reward:.3g}, {check.flags} flag mismatches")
+                   f"{check.state:.3g} ({check.source_state:.3g} for their source rows, at most "
+                   f"{check.excess:.3g} beyond them), max |reward diff| {check.reward:.3g}, "
+                   f"{check.flags} flag mismatches")
     return {"rows": out_meta.rows, "seconds": seconds, "peak_rss_mib": peak,
             "check": check.summary() if check else None}
 

@@ -111,8 +111,9 @@ def test_sgf_augment_writes_provenance_and_checks(monkeypatch, capsys, demo_file
     assert meta.group["name"] == "D4" and meta.producer == src_meta.producer
     line = [x for x in stdout.splitlines() if x.startswith("check:")][0]
     assert "300 random augmented transitions" in line and "0 flag mismatches" in line
-    dev = float(line.split("max |step(s,a) - s'| ")[1].split(",")[0])
-    assert dev < 1e-4
+    dev = float(line.split("max |step(s,a) - s'| ")[1].split(" ")[0])
+    excess = float(line.split("at most ")[1].split(" ")[0])
+    assert dev < 1e-4 and excess < 1e-4
     aug = read_demos(out, task, augmented=True, transitions=10)
     assert len(aug) == 80
     # D2 is a subgroup of D4 (exact); D8 needs --approximate.
@@ -130,12 +131,20 @@ def test_a_recorded_file_keeps_its_block_and_drops_untransformable_columns(monke
     task = small("rendezvous")
     d = demos_of(task, episodes=2)
     rec = {"rate_hz": 20.0, "scale": 0.02}
-    d = dataclasses.replace(d, meta=dataclasses.replace(d.meta, recorded=rec),
+    # A robot does not move as the simulator says: its next states are off by up to 0.5.
+    off = (torch.rand(d.next_state.shape, generator=torch.Generator().manual_seed(0)) - 0.5)
+    d = dataclasses.replace(d, meta=dataclasses.replace(d.meta, recorded=rec), next_state=d.next_state + off,
                             extra={"command": torch.zeros(len(d), task.n_agents, 2)})
     write_demos(tmp_path / "rec.parquet", d)
-    code, _, err = run_cli(monkeypatch, capsys, "augment", "--in", str(tmp_path / "rec.parquet"),
-                           "--out", str(tmp_path / "aug.parquet"))
+    code, out, err = run_cli(monkeypatch, capsys, "augment", "--in", str(tmp_path / "rec.parquet"),
+                             "--out", str(tmp_path / "aug.parquet"), "--check", "200")
     assert code == 0 and "extra columns command" in err
+    # The images replay as badly as their source rows, and no worse: the check judges the augmenter.
+    line = [x for x in out.splitlines() if x.startswith("check:")][0]
+    dev = float(line.split("max |step(s,a) - s'| ")[1].split(" ")[0])
+    source = float(line.split("s'| ")[1].split("(")[1].split(" ")[0])
+    excess = float(line.split("at most ")[1].split(" ")[0])
+    assert dev > 0.3 and source > 0.3 and excess < 1e-4
     aug = read_demos(tmp_path / "aug.parquet", task, augmented=True)
     assert aug.meta.recorded == rec and not aug.extra and len(aug) == 8 * len(d)
     assert torch.equal(aug.obs[aug.g == 3], task.layouts.obs.transform(d.obs, dihedral(4), 3))

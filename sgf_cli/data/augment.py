@@ -65,14 +65,17 @@ class ReplayCheck:
     state: float  # max |step(s, a) - s'| (positions modulo the torus where the task has one)
     reward: float
     flags: int  # rows whose terminated/truncated differ
+    # With the rows' source rows: how far the source rows themselves replay (a recording is no simulator
+    # transition), and the most any row deviates beyond its source, which an exact symmetry keeps at rounding.
+    source_state: float | None = None
+    excess: float | None = None
 
     def summary(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
 
-@torch.no_grad()
-def replay(task: Task, demos: Demos) -> ReplayCheck:
-    """Step every row's state with its action and compare with its next state, reward and flags."""
+def _deviation(task: Task, demos: Demos) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per row: max |step(s, a) - s'|, |reward difference| and whether the flags differ."""
     state = task.state_from_vector(demos.state, demos.step.long())
     nxt, reward, term, trunc = task.step(state, demos.action)
     diff = task.global_state(nxt) - demos.next_state
@@ -80,6 +83,20 @@ def replay(task: Task, demos: Demos) -> ReplayCheck:
         pos = task.layouts.state.slices()["pos"]
         diff[:, pos] = task.min_image(diff[:, pos])
     flags = (term != demos.terminated) | (trunc != demos.truncated)
-    return ReplayCheck(rows=len(demos), state=float(diff.abs().max()) if len(demos) else 0.0,
-                       reward=float((reward - demos.reward).abs().max()) if len(demos) else 0.0,
-                       flags=int(flags.sum()))
+    return diff.abs().amax(-1), (reward - demos.reward).abs().amax(-1), flags
+
+
+def _max(x: torch.Tensor) -> float:
+    return float(x.max()) if x.numel() else 0.0
+
+
+@torch.no_grad()
+def replay(task: Task, demos: Demos, sources: Demos | None = None) -> ReplayCheck:
+    """Step every row's state with its action and compare with its next state, reward and flags;
+    with `sources` (row i's source row, g = 0), also against how the source rows replay."""
+    dev, rew, flags = _deviation(task, demos)
+    extra = {}
+    if sources is not None:
+        src = _deviation(task, sources)[0]
+        extra = {"source_state": _max(src), "excess": _max(dev - src)}
+    return ReplayCheck(rows=len(demos), state=_max(dev), reward=_max(rew), flags=int(flags.sum()), **extra)

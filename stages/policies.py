@@ -68,6 +68,9 @@ def load_policy(spec: str, task: Task, deterministic: bool = True, seed: int = 0
         return scripted_policy(task, gen, spec)
     if spec == "random":
         return random_policy(task, gen)
+    if spec.isidentifier() and not Path(spec).exists():  # a name, not a path: a law of another task?
+        raise SgfError(f"policy: {task.name} has no law {spec!r} (its laws: {', '.join(task.laws())}; "
+                       f"or random, or a trained checkpoint)")
     path = resolve(spec)
     if path.suffix == ".json":
         check_task(read_expert_json(path), task, str(path))

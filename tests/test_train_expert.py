@@ -207,6 +207,11 @@ def test_load_policy_refuses_another_task(straight, tmp_path):
     s = task.reset(torch.Generator().manual_seed(0), 1)
     assert torch.equal(load_policy("scripted", task)(s, task.observe(s)), task.scripted_action(s))
     assert load_policy("random", task)(s, task.observe(s)).shape == (1, 3, 2)
+    with pytest.raises(SgfError, match=r"rendezvous has no law 'cornering' \(its laws: scripted;"):
+        load_policy("cornering", task)
+    pursuit = get_task("pursuit", n_agents=3)
+    s = pursuit.reset(torch.Generator().manual_seed(0), 2)
+    assert torch.equal(load_policy("cornering", pursuit)(s, pursuit.observe(s)), pursuit.cornering_action(s))
 
 
 def test_pursuit_warm_starts_from_the_cornering_law(tmp_path):

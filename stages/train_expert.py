@@ -173,7 +173,11 @@ def _warm_start(trainer: Mappo, task: Task, cfg: TrainExpertConfig, law: str) ->
             bar.update(1)
 
         fit = imitate(trainer.actor, task, teacher, icfg, generator=trainer.generator, progress=tick)
-    return {"law": law, **fit}
+    # What MAPPO starts from, scored as the final policy will be (so the fine-tuning's share is on record).
+    start = rollout(task, trainer.policy(deterministic=True), cfg.eval_episodes, seed=cfg.eval_seed).summary()
+    typer.echo(f"warm start: the imitated actor scores {start['return_mean']:.2f}"
+               + (f" (captured {100 * start['terminated_rate']:.0f}%)" if task.name == "pursuit" else ""), err=True)
+    return {"law": law, **fit, "return_mean": start["return_mean"], "terminated_rate": start["terminated_rate"]}
 
 
 def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path,

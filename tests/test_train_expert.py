@@ -222,4 +222,5 @@ def test_pursuit_warm_starts_from_the_cornering_law(tmp_path):
     # 480 agent-steps a round: 12 worlds of 2 pursuers for 20 steps
     assert m["warm_start"]["law"] == "cornering" and m["warm_start"]["imitation_samples"] == 2 * 480
     assert set(m["eval"]) == {"mappo", "scripted", "cornering", "random"}
-    assert 0.0 <= m["capture_rate"] <= 1.0
+    assert 0.0 <= m["capture_rate"] <= 1.0 and 0.0 <= m["warm_start"]["terminated_rate"] <= 1.0
+    assert -15.0 <= m["warm_start"]["return_mean"] <= 0.0  # r in [-1, 0] for 15 steps at most

@@ -269,6 +269,8 @@ def _learning_curve(history: list[dict[str, float]], metrics: dict, path: Path, 
     for i, name in enumerate([*task.laws(), "random"]):
         ax.axhline(metrics["eval"][name]["return_mean"], ls="--", color=f"C{i + 2}", label=f"{name} (eval)")
     ax.axhline(metrics["eval"]["mappo"]["return_mean"], ls=":", color="C0", label="MAPPO (eval, mean action)")
+    if "return_mean" in metrics.get("warm_start", {}):
+        ax.axhline(metrics["warm_start"]["return_mean"], ls=":", color="C1", label="warm start alone (eval)")
     ax.set_xlabel("env steps (all worlds)")
     ax.set_ylabel("episode return")
     ax.set_title(f"{task.name}, N = {task.n_agents}")

@@ -48,14 +48,22 @@ def test_vecenv_resets_draw_from_the_env_seed(task_name):
     assert not torch.equal(a[after], c[after])
 
 
-def test_vecenv_generator_state_round_trip():
+def test_vecenv_state_round_trip():
+    """A saved env steps on exactly as the one it was saved from: worlds, running returns, resets."""
     env = make("pursuit", num_envs=4, seed=9)
     env.reset()
-    rng = env.get_rng_state()
-    first = env.task.reset(env.generator, 4)
-    env.set_rng_state(rng)
-    again = env.task.reset(env.generator, 4)
-    assert torch.equal(env.task.global_state(first), env.task.global_state(again))
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(30):
+        env.step(env.task.random_action(env.state, gen))
+    saved = env.state_dict()
+    other = make("pursuit", num_envs=4, seed=123)
+    other.reset()
+    other.load_state_dict(saved)
+    for _ in range(500):  # past the horizon: every world resets from the generator at least once
+        a = env.task.random_action(env.state, gen)
+        x, y = env.step(a), other.step(a)
+        assert torch.equal(x.obs, y.obs) and torch.equal(x.episode_return, y.episode_return)
+    assert torch.equal(env.global_state(), other.global_state())
 
 
 def pz_trajectory(name: str, seed: int, steps: int = 40) -> list[np.ndarray]:

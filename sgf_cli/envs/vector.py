@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,8 +61,13 @@ class VecEnv:
         self.state = state
         return StepOut(obs, reward, term, trunc, final_obs, final_global, ep_ret, ep_len)
 
-    def get_rng_state(self) -> torch.Tensor:
-        return self.generator.get_state()
+    def state_dict(self) -> dict[str, Any]:
+        """All that decides the coming steps: the worlds, their running returns and the generator."""
+        return {"state": {f.name: getattr(self.state, f.name).clone() for f in dataclasses.fields(self.state)},
+                "return": self._ret.clone(), "rng": self.generator.get_state()}
 
-    def set_rng_state(self, s: torch.Tensor) -> None:
-        self.generator.set_state(s)
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        """Continue from a state_dict(); the env must have been reset (it gives the state's type)."""
+        self.state = dataclasses.replace(self.state, **d["state"])
+        self._ret = d["return"].clone()
+        self.generator.set_state(d["rng"])

@@ -24,7 +24,6 @@ Gaussian sample `actions`; the env applied `applied_actions` (clipped).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -288,7 +287,6 @@ class Mappo:
     def state_dict(self) -> dict[str, Any]:
         """Everything to resume exactly: weights, optimisers, normalisers (buffers), both RNG
         streams, the worlds in flight, counters and the metrics history. Plain types and tensors."""
-        st = self.env.state
         return {
             "format": CHECKPOINT_FORMAT,
             "task": {"name": self.task.name, **self.task.params()},
@@ -299,10 +297,7 @@ class Mappo:
             "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critic_opt.state_dict(),
             "rng": self.generator.get_state(),
-            "env_rng": self.env.get_rng_state(),
-            "env_state": {f.name: getattr(st, f.name).clone() for f in dataclasses.fields(st)},
-            # VecEnv keeps the running return of each world privately; it is part of the env's state.
-            "env_return": self.env._ret.clone(),
+            **{f"env_{k}": v for k, v in self.env.state_dict().items()},  # env_state, env_return, env_rng
             "obs": self.obs.clone(),
             "iteration": self.iteration,
             "env_steps": self.env_steps,
@@ -318,9 +313,7 @@ class Mappo:
         self.actor_opt.load_state_dict(d["actor_opt"])
         self.critic_opt.load_state_dict(d["critic_opt"])
         self.generator.set_state(d["rng"])
-        self.env.set_rng_state(d["env_rng"])
-        self.env.state = dataclasses.replace(self.env.state, **d["env_state"])
-        self.env._ret = d["env_return"].clone()
+        self.env.load_state_dict({k: d[f"env_{k}"] for k in ("state", "return", "rng")})
         self.obs = d["obs"].clone()
         self.iteration, self.env_steps = int(d["iteration"]), int(d["env_steps"])
         self._last_return = float(d["last_return"])

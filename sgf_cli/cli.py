@@ -452,9 +452,9 @@ def bench_deploy(
 ) -> None:
     """Per-tick cost of the deploy loop (sense, observe, ONNX policy, safety filter + kinematic map,
     publish) against the command period."""
-    from stages import deploy as stage
+    from stages import bench as stage
 
-    stage.run_bench(robots, rate, seconds, policy, backend, out)
+    stage.run_deploy(robots, rate, seconds, policy, backend, out)
 
 
 # --- the grid: one cell, a sweep of them, the report (issue 5) -------------------------------------

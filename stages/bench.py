@@ -1,4 +1,5 @@
-"""`sgf bench envs`: agent-steps per second of the batched tasks beside one-world numpy, as a table."""
+"""`sgf bench envs`: agent-steps per second of the batched tasks beside one-world numpy, as a table;
+`sgf bench deploy`: the deploy loop's cost per tick, phase by phase."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from tqdm import tqdm
 from sgf_cli.bench.envs import CLOCKS, EnvSpeed, bench_envs, keep_freed_memory
 from sgf_cli.envs import TASKS
 from sgf_cli.errors import SgfError
-from stages.io import atomic_file
+from stages.io import atomic_file, write_json
 
 # issue 2: (task, N, B, column) -> the least agent-steps/s, and the least torch/numpy ratio
 TARGETS = {("rendezvous", 10, 1024, "torch_policy"): 1.5e6, ("pursuit", 10, 1024, "torch_policy"): 0.5e6}
@@ -97,3 +98,83 @@ def run_envs(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int]
                             "clock": clock})
         typer.echo(f"wrote {out}")
     return rows
+
+
+# -- sgf bench deploy --------------------------------------------------------------------------
+
+
+def run_deploy(robots: int = 20, rate: float = 20.0, seconds: float = 10.0, policy: str = "mlp",
+               backend: str = "sim", out: Path | None = None) -> dict:
+    """Per-tick cost of the control loop for `robots` rendezvous robots: sensing, observe, the policy on
+    onnxruntime, the safety filter and kinematic map, publishing; on the sim backend (publishing is a
+    call into the simulator) or through a stand-in over roslibpy (publishing is JSON over the socket)."""
+    import os
+    import subprocess
+    import tempfile
+
+    import yaml
+
+    from sgf_cli.bench.deploy import LABELS, bench_arena, phase_table
+    from sgf_cli.config import DeployConfig, TaskConfig
+    from sgf_cli.deploy.fleet_config import from_dict
+    from sgf_cli.deploy.loop import Controller, DeployOptions
+    from sgf_cli.envs import get_task
+    from stages.deploy import make_backend, policy_for
+
+    if backend not in ("sim", "standin"):
+        raise SgfError(f"bench deploy: --backend sim | standin, got {backend!r}")
+    if policy == "mlp":  # an untrained 2x64 actor: the cost is the network's, not what it learned
+        from sgf_cli.deploy.export import export_policy
+        from sgf_cli.deploy.runner import OnnxPolicy
+        from sgf_cli.marl.policy import GaussianActor
+
+        task_obj = get_task("rendezvous", n_agents=robots)
+        task = {"name": "rendezvous", **task_obj.params()}
+        onnx, spec = export_policy(GaussianActor(task_obj.obs_dim, 2, (64, 64)), task_obj, "bench", pairs=2)
+        runner = OnnxPolicy(onnx, spec)  # export_policy has verified it
+        decide = lambda vec, obs: runner(obs)  # noqa: E731
+    else:
+        decide, task, _ = policy_for(policy, TaskConfig(name="rendezvous", n_agents=robots), 0)
+    arena = bench_arena(robots, rate)
+    fleet = from_dict(arena, robots=robots)
+    proc = None
+    try:
+        if backend == "standin":
+            with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+                yaml.safe_dump(arena, f)
+            proc = subprocess.Popen([sys.executable, "-m", "sgf_cli.cli", "standin", "--robots", str(robots),
+                                     "--config", f.name, "--port", "0"], stdout=subprocess.PIPE,
+                                    stderr=subprocess.DEVNULL, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+            line = proc.stdout.readline() if proc.stdout else ""
+            os.unlink(f.name)
+            if not line.strip().isdigit():
+                raise SgfError("bench deploy: the stand-in did not start")
+            be = make_backend(DeployConfig(backend="rosbridge", url=f"ws://127.0.0.1:{int(line)}"), fleet, task, ())
+        else:
+            be = make_backend(DeployConfig(backend="sim"), fleet, task, ())
+        ctl = Controller(task, fleet, be, decide, DeployOptions(duration=seconds, heading_test=False))
+        be.connect(10.0)
+        result = ctl.execute()
+        be.close()
+    finally:
+        if proc is not None:
+            proc.terminate()
+            proc.wait(10)
+    if not len(result.log):
+        raise SgfError(f"bench deploy: the loop did not run ({result.reason})")
+    period_ms = 1000.0 / rate
+    table = phase_table(result.log.rows)
+    res = {"robots": robots, "rate_hz": rate, "period_ms": period_ms, "ticks": len(result.log), "backend": backend,
+           "policy": policy, "phases_ms": table, "completed": result.completed, "reason": result.reason,
+           "late_ticks": ctl.metrics(result)["late_ticks"]}
+    typer.echo(f"deploy loop, {robots} robots at {rate:g} Hz ({period_ms:.0f} ms period), {backend} backend, "
+               f"policy {policy}, {len(result.log)} ticks")
+    typer.echo(f"{'phase':<22} {'mean ms':>8} {'p50':>8} {'p99':>8} {'max':>8}")
+    for ph, st in table.items():
+        typer.echo(f"{LABELS[ph]:<22} {st['mean']:>8.3f} {st['p50']:>8.3f} {st['p99']:>8.3f} {st['max']:>8.3f}")
+    typer.echo(f"* on the ticks that run the policy (every {round(rate * task['dt'])} ticks at dt = {task['dt']:g} s)")
+    typer.echo(f"compute per tick: {100 * table['t_compute']['mean'] / period_ms:.1f}% of the period on average, "
+               f"{100 * table['t_compute']['p99'] / period_ms:.1f}% at p99; late ticks {res['late_ticks']}")
+    if out is not None:
+        write_json(out, res)
+    return res

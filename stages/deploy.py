@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import signal
-import sys
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -289,94 +288,3 @@ def _print_check(rep: dict, cfg: DeployConfig) -> None:
         typer.echo("heading and latency: not tested (needs --arm, and no problems above)", err=True)
     elif rep["command_to_pose_latency_s"] is not None:
         typer.echo(f"command-to-pose latency (median): {1000 * rep['command_to_pose_latency_s']:.0f} ms")
-
-
-# -- sgf bench deploy --------------------------------------------------------------------------
-
-PHASES = ("t_sense", "t_observe", "t_policy", "t_safety", "t_publish", "t_compute")
-
-
-def run_bench(robots: int = 20, rate: float = 20.0, seconds: float = 10.0, policy: str = "mlp",
-              backend: str = "sim", out: Path | None = None) -> dict:
-    """Per-tick cost of the control loop for `robots` rendezvous robots: sensing, observe, the policy on
-    onnxruntime, the safety filter and kinematic map, publishing; on the sim backend (publishing is a
-    call into the simulator) or through a stand-in over roslibpy (publishing is JSON over the socket)."""
-    import subprocess
-
-    import numpy as np
-
-    from sgf_cli.envs import get_task
-
-    task_obj = get_task("rendezvous", n_agents=robots)
-    task = {"name": "rendezvous", **task_obj.params()}
-    if policy == "mlp":  # an untrained 2x64 actor: the cost is the network's, not what it learned
-        from sgf_cli.deploy.export import export_policy
-        from sgf_cli.marl.policy import GaussianActor
-
-        onnx, spec = export_policy(GaussianActor(task_obj.obs_dim, 2, (64, 64)), task_obj, "bench", pairs=2)
-        runner = verify(onnx, spec)
-        decide = lambda vec, obs: runner(obs)  # noqa: E731
-    elif policy == "scripted":
-        decide = scripted(task)
-    else:
-        decide, task, _ = policy_for(policy, TaskConfig(name="rendezvous", n_agents=robots), 0)
-    arena = {"rate": rate, "half": 3.0 if robots > 10 else 2.0}  # room for 20 robots 0.6 m apart
-    fleet = from_dict(arena, robots=robots)
-    proc = None
-    try:
-        if backend == "standin":
-            import os
-            import tempfile
-
-            with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
-                yaml.safe_dump(arena, f)
-            proc = subprocess.Popen([sys.executable, "-m", "sgf_cli.cli", "standin", "--robots", str(robots),
-                                     "--config", f.name, "--port", "0"], stdout=subprocess.PIPE,
-                                    stderr=subprocess.DEVNULL, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-            line = proc.stdout.readline()
-            os.unlink(f.name)
-            if not line.strip().isdigit():
-                raise SgfError("bench deploy: the stand-in did not start")
-            port = int(line)
-            cfg = DeployConfig(backend="rosbridge", url=f"ws://127.0.0.1:{port}")
-            be = make_backend(cfg, fleet, task, ())
-        elif backend == "sim":
-            be = make_backend(DeployConfig(backend="sim"), fleet, task, ())
-        else:
-            raise SgfError(f"bench deploy: --backend sim | standin, got {backend!r}")
-        ctl = Controller(task, fleet, be, decide, DeployOptions(duration=seconds, heading_test=False))
-        be.connect(10.0)
-        result = ctl.execute()
-        be.close()
-    finally:
-        if proc is not None:
-            proc.terminate()
-            proc.wait(10)
-    if not len(result.log):
-        raise SgfError(f"bench deploy: the loop did not run ({result.reason})")
-    period_ms = 1000.0 / rate
-    table = {}
-    policy_tick = np.asarray(result.log.rows["policy_step"], dtype=bool)
-    policy_tick[0] = False  # the first tick pays onnxruntime's warm-up
-    for ph in PHASES + ("t_compute@policy",):
-        name, only_policy = ph.split("@")[0], ph in ("t_observe", "t_policy", "t_compute@policy")
-        x = np.asarray(result.log.rows[name])[policy_tick if only_policy else slice(1, None)] * 1000.0
-        table[ph] = {"mean": float(x.mean()), "p50": float(np.median(x)), "p99": float(np.percentile(x, 99)),
-                     "max": float(x.max())}
-    res = {"robots": robots, "rate_hz": rate, "period_ms": period_ms, "ticks": len(result.log), "backend": backend,
-           "policy": policy, "phases_ms": table, "completed": result.completed, "reason": result.reason,
-           "late_ticks": int((np.asarray(result.log.rows["late"]) > 0.5 / rate).sum())}
-    typer.echo(f"deploy loop, {robots} robots at {rate:g} Hz ({period_ms:.0f} ms period), {backend} backend, "
-               f"policy {policy}, {len(result.log)} ticks")
-    typer.echo(f"{'phase':<22} {'mean ms':>8} {'p50':>8} {'p99':>8} {'max':>8}")
-    labels = {"t_sense": "sense (poses, filter)", "t_observe": "observe*", "t_policy": "policy (onnxruntime)*",
-              "t_safety": "safety + kinematics", "t_publish": "publish", "t_compute": "whole tick",
-              "t_compute@policy": "whole tick*"}
-    for ph, st in table.items():
-        typer.echo(f"{labels[ph]:<22} {st['mean']:>8.3f} {st['p50']:>8.3f} {st['p99']:>8.3f} {st['max']:>8.3f}")
-    typer.echo(f"* on the ticks that run the policy (every {round(rate * task['dt'])} ticks at dt = {task['dt']:g} s)")
-    typer.echo(f"compute per tick: {100 * table['t_compute']['mean'] / period_ms:.1f}% of the period on average, "
-               f"{100 * table['t_compute']['p99'] / period_ms:.1f}% at p99; late ticks {res['late_ticks']}")
-    if out is not None:
-        write_json(out, res)
-    return res

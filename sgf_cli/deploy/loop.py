@@ -21,7 +21,7 @@ from sgf_cli.deploy import observe as obs_fn
 from sgf_cli.deploy.adapter import Frame, PointMassIntegrator, VelocityFilter, control_points, to_twist, wrap
 from sgf_cli.deploy.fleet import Fleet
 from sgf_cli.deploy.fleet_config import FleetConfig
-from sgf_cli.deploy.metrics import cumulative_distance
+from sgf_cli.deploy.metrics import cumulative_distance, summary_ms
 from sgf_cli.deploy.safety import Watchdog, clamp_speed, clamp_twist, geofence, separation
 
 # (state vector [state_dim], observations [N, obs_dim]) -> actions [N, act_dim]
@@ -407,8 +407,7 @@ class Controller(FleetView):
             "spread_end_m": self._spread(pos[-1], None if ev is None else ev[-1]),
             "min_separation_m": float(d[:, iu[0], iu[1]].min()) if len(iu[0]) else None,
             "max_linear_cmd": float(np.abs(cmd[..., :2]).max()), "max_angular_cmd": float(np.abs(cmd[..., 2]).max()),
-            "tick_ms": {"mean": float(comp.mean()), "p50": float(np.median(comp)),
-                        "p99": float(np.percentile(comp, 99)), "max": float(comp.max())},
+            "tick_ms": summary_ms(comp),
             "late_ticks": int((np.asarray(log.rows["late"]) > 0.5 * self.period).sum()),
         })
         return out

@@ -21,3 +21,10 @@ def cumulative_distance(task: str, pos: np.ndarray, dt: float | np.ndarray, evad
         d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
         per_t = np.triu(d, k=1).sum((1, 2))
     return float((per_t * dt).sum())
+
+
+def summary_ms(ms: np.ndarray) -> dict[str, float]:
+    """mean, p50, p99 and max of durations in milliseconds: how tick costs are reported."""
+    x = np.asarray(ms, dtype=float)
+    return {"mean": float(x.mean()), "p50": float(np.median(x)), "p99": float(np.percentile(x, 99)),
+            "max": float(x.max())}

@@ -146,18 +146,18 @@ def faults_from(texts: list[str] | None) -> tuple[Fault, ...]:
         raise SgfError(str(e)) from None
 
 
-def _fleet(cfg: DeployConfig, task: dict | None) -> FleetConfig:
-    ev = obs_fn.evaders(task) if task else 0
-    robots = cfg.robots if cfg.robots > 0 else None
-    if not cfg.config and robots is None:
-        robots = int(task["n_agents"]) + ev if task else 5
-    fleet = read_fleet(cfg.config, robots, ev)
-    if cfg.rate > 0:
-        fleet = dataclasses.replace(fleet, rate=cfg.rate)
-    return fleet
+def fleet_for(spec: str, robots: int, task: dict[str, Any], rate: float = 0.0) -> FleetConfig:
+    """The fleet for `task` ({name, n_agents, ...}): from `spec` (read_fleet), else `robots` Limos, by default
+    one per agent and evader; `rate` > 0 overrides the command rate."""
+    ev = obs_fn.evaders(task)
+    if robots <= 0 and not spec:
+        robots = int(task["n_agents"]) + ev
+    fleet = read_fleet(spec, robots if robots > 0 else None, ev)
+    return dataclasses.replace(fleet, rate=rate) if rate > 0 else fleet
 
 
-def _raise_terminated(signum, frame) -> None:
+def raise_terminated(signum, frame) -> None:
+    """The SIGTERM handler of the robot-facing stages: end the run through the stop sequence."""
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # the stop sequence must not be interrupted again
     raise Terminated()
 
@@ -170,7 +170,7 @@ def run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: str | Path, f
     if not cfg.duration > 0:
         raise SgfError(f"deploy.duration: must be positive, got {cfg.duration}")
     decide, task, info = policy_for(policy, task_cfg, cfg.seed)
-    fleet = _fleet(cfg, task)
+    fleet = fleet_for(cfg.config, cfg.robots, task, cfg.rate)
     backend = make_backend(cfg, fleet, task, faults_from(faults))
     armed = cfg.backend == "sim" or is_loopback(cfg.url) or cfg.arm
     if not armed:
@@ -183,7 +183,7 @@ def run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: str | Path, f
         raise SgfError(f"deploy: {e}") from None
     ctl.on_start = lambda: typer.echo(f"deploy: preflight passed; running {info['policy']} on "
                                       f"{len(fleet.robots)} robots for {cfg.duration:g} s", err=True)
-    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    previous = signal.signal(signal.SIGTERM, raise_terminated)
     try:
         try:
             backend.connect(cfg.connect_timeout)
@@ -240,13 +240,15 @@ def run_check(task_cfg: TaskConfig, cfg: DeployConfig, listen: float, out: str |
 
     if not listen > 0:
         raise SgfError(f"deploy check: --listen must be positive, got {listen}")
-    fleet = _fleet(cfg, {"name": task_cfg.name, "n_agents": task_cfg.n_agents})
+    fleet = fleet_for(cfg.config, cfg.robots, {"name": task_cfg.name, "n_agents": task_cfg.n_agents}, cfg.rate)
     backend = make_backend(cfg, fleet, None, ())
     arm = cfg.arm or cfg.backend == "sim"
+    opts = DeployOptions()
     if cfg.arm and cfg.backend == "rosbridge" and not is_loopback(cfg.url):
-        typer.echo(f"armed: nudging each robot forward {100 * 0.08 * 0.5:.0f} cm, one at a time", err=True)
-    view = FleetView(fleet, backend, fleet.scale_for(50.0), DeployOptions())
-    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+        typer.echo(f"armed: nudging each robot forward {100 * opts.nudge_speed * opts.nudge_time:.0f} cm, one at a "
+                   f"time", err=True)
+    view = FleetView(fleet, backend, fleet.scale_for(50.0), opts)
+    previous = signal.signal(signal.SIGTERM, raise_terminated)
     report: dict[str, Any] = {}
     try:
         try:

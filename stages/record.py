@@ -17,7 +17,7 @@ from sgf_cli.data import write_demos
 from sgf_cli.deploy.fleet import FleetError
 from sgf_cli.deploy.loop import Terminated
 from sgf_cli.errors import SgfError
-from stages.deploy import _fleet, _raise_terminated, make_backend
+from stages.deploy import fleet_for, make_backend, raise_terminated
 from stages.io import atomic_file
 
 
@@ -31,9 +31,9 @@ def run(task_cfg: TaskConfig, cfg: DeployConfig, duration: float, out: str | Pat
     task = make_task(task_cfg)
     if task.name not in ("rendezvous", "pursuit"):
         raise SgfError(f"record: {task.name} cannot be recorded on a fleet (rendezvous and pursuit can)")
-    fleet = _fleet(cfg, {"name": task.name, "n_agents": task.n_agents})
+    fleet = fleet_for(cfg.config, cfg.robots, {"name": task.name, "n_agents": task.n_agents}, cfg.rate)
     backend = make_backend(cfg, fleet, None, (), listen_commands=True, keep_history=True)
-    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    previous = signal.signal(signal.SIGTERM, raise_terminated)
     stopped_early = ""
     try:
         try:

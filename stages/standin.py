@@ -18,7 +18,7 @@ import typer
 from sgf_cli.config import TaskConfig
 from sgf_cli.deploy.simulator import FleetSim, SimParams
 from sgf_cli.errors import SgfError
-from stages.deploy import faults_from, read_fleet
+from stages.deploy import faults_from, fleet_for
 from stages.io import atomic_file
 
 
@@ -31,10 +31,7 @@ def run(task_cfg: TaskConfig, robots: int, config: str, host: str, port: int, se
         raise SgfError(f"standin: --port must be 0 (any free port) or a port number, got {port}")
     if not mocap_rate > 0:
         raise SgfError(f"standin: --mocap-rate must be positive, got {mocap_rate}")
-    evaders = 1 if task_cfg.name == "pursuit" else 0
-    if robots <= 0 and not config:
-        robots = task_cfg.n_agents + evaders
-    fleet = read_fleet(config, robots if robots > 0 else None, evaders)
+    fleet = fleet_for(config, robots, {"name": task_cfg.name, "n_agents": task_cfg.n_agents})
     if drive is not None:
         if drive not in ("differential", "mecanum"):
             raise SgfError(f"standin: --drive is differential or mecanum, got {drive!r}")

@@ -39,9 +39,6 @@ class Frame:
         xy = np.asarray(q, dtype=float) @ rot(self.rotation).T + np.asarray(self.center)
         return xy if theta is None else (xy, wrap(np.asarray(theta, dtype=float) + self.rotation))
 
-    def vec_to_world(self, v: np.ndarray) -> np.ndarray:
-        return np.asarray(v, dtype=float) @ rot(self.rotation).T
-
 
 def control_points(q: np.ndarray, theta: np.ndarray, offset: float, differential: np.ndarray) -> np.ndarray:
     """The point each base is steered by: `offset` ahead of a differential base's centre, the centre of a
@@ -73,9 +70,6 @@ class VelocityFilter:
         keep = first | step
         self.p[keep], self.stamp[keep] = p[keep], stamp[keep]
         return self.v.copy()
-
-    def reset(self, rows: np.ndarray) -> None:
-        self.v[rows] = 0.0
 
 
 @dataclass

@@ -54,7 +54,6 @@ class Sensed:
     cp: np.ndarray  # [R, 2] control points, m
     vel: np.ndarray  # [R, 2] filtered control-point velocities, m/s
     fresh: np.ndarray  # [R] bool
-    new: np.ndarray  # [R] bool: a new pose was accepted this tick
 
 
 @dataclass
@@ -133,7 +132,7 @@ class FleetView:
         q, theta = self.frame.to_arena(xy, yaw)
         cp = control_points(q, theta, self.config.offset, self.diff)
         vel = self.vfilter.update(cp, stamp, new)
-        return Sensed(q, theta, cp, vel, self.watchdog.fresh(now), new)
+        return Sensed(q, theta, cp, vel, self.watchdog.fresh(now))
 
     def _event(self, kind: str, robot: str, reason: str) -> None:
         self.events.append({"t": round(self.clock.now() - self.t_start, 4),

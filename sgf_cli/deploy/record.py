@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from sgf_cli.data import DemoMeta, Demos
-from sgf_cli.deploy.adapter import Frame, control_points
+from sgf_cli.deploy.adapter import Frame, PointMassIntegrator, control_points
 from sgf_cli.deploy.fleet_config import FleetConfig
 from sgf_cli.envs import Task
 
@@ -102,7 +102,8 @@ def to_demos(task: Task, fleet: FleetConfig, rec: Recording, producer: dict[str,
         parts += [pos[:, evaders[0]], vel[:, evaders[0]]]
     states = np.concatenate(parts, -1)
     va = vel[:, agents]
-    raw = (va[1:] - (1.0 - task.damping) * va[:-1]) / (task.a_max * dt)  # a_k, k = 1..K-2
+    # a_k, k = 1..K-2: the action the task's velocity update needs for each recorded change of velocity
+    raw = PointMassIntegrator.zeros(len(agents), dt, task.damping, task.a_max, task.v_max).invert(va[:-1], va[1:])
     action = np.clip(raw, -1.0, 1.0)
     rows = len(raw)
     s, s_next = states[:-1], states[1:]

@@ -63,11 +63,14 @@ class Layout:
         g = torch.as_tensor(g, device=x.device, dtype=torch.long)
         lead = x.shape[:-1]
         gi = g.reshape(g.shape + (1,) * (len(lead) - g.dim())).expand(lead).reshape(-1)
-        # Every image by one dense matmul, then each row picks its own: gathering a [D, D] matrix per
-        # row instead costs |rows| * D^2 memory traffic, 10x slower for observation-sized D.
+        # One matmul per element over its own rows: every image of every row would be |G| times the work,
+        # and gathering a [D, D] matrix per row costs |rows| * D^2 memory traffic (10x slower).
         flat = x.reshape(-1, x.shape[-1])
-        images = torch.einsum("md,gkd->mgk", flat, rho)
-        return images[torch.arange(flat.shape[0], device=x.device), gi].reshape(x.shape)
+        out = torch.empty_like(flat)
+        for k in torch.unique(gi).tolist():
+            rows = (gi == k).nonzero().squeeze(1)
+            out[rows] = flat[rows] @ rho[k].T
+        return out.reshape(x.shape)
 
     def to_json(self) -> list[dict]:
         return [{"name": f.name, "kind": f.kind, "count": f.count} for f in self.features]

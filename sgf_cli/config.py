@@ -6,6 +6,7 @@ flags. An unknown key or a value of the wrong type fails before any work, naming
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import types
 import typing
@@ -242,20 +243,27 @@ SECTIONS: dict[str, type] = {
 }
 
 
+_PARSED: dict[str, dict[str, Any]] = {}  # the file's text -> its parse
+
+
 def read_params(path: str | Path | None) -> dict[str, Any]:
-    """The whole params file as a dict ({} when no file is given)."""
+    """The whole params file as a dict ({} when no file is given). Each text is parsed once: planning the
+    paper's grid loads sections of the file thousands of times."""
     if path is None:
         return {}
     p = Path(path)
     if not p.is_file():
         raise SgfError(f"params: no such file {str(p)!r}")
-    try:
-        data = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise SgfError(f"params: {p} is not valid YAML ({str(e).splitlines()[0]})") from None
-    if not isinstance(data, dict):
-        raise SgfError(f"params: {p} must hold a mapping of sections")
-    return data
+    key = p.read_text()
+    if key not in _PARSED:
+        try:
+            data = yaml.safe_load(key) or {}
+        except yaml.YAMLError as e:
+            raise SgfError(f"params: {p} is not valid YAML ({str(e).splitlines()[0]})") from None
+        if not isinstance(data, dict):
+            raise SgfError(f"params: {p} must hold a mapping of sections")
+        _PARSED[key] = data
+    return copy.deepcopy(_PARSED[key])
 
 
 def parse_sets(sets: list[str] | None) -> dict[str, dict[str, Any]]:

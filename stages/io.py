@@ -47,6 +47,11 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
             shutil.rmtree(tmp, ignore_errors=True)
 
 
+def partial_dir(out: Path) -> Path:
+    """Where an unfinished run of `out` keeps its checkpoints (resumable with --resume)."""
+    return out.with_name(out.name + ".partial")
+
+
 def replace_dir(src: Path, dst: Path) -> None:
     """Move the finished folder `src` to `dst`, replacing whatever was there."""
     src, dst = Path(src), Path(dst)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import shutil
 import sys
 from pathlib import Path
@@ -35,7 +34,7 @@ from sgf_cli.evaluation.rollout import Policy, random_policy, rollout, scripted_
 from sgf_cli.marl import Mappo, MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy
 from sgf_cli.marl.pretrain import ImitationConfig, imitate
-from stages.io import atomic_dir, atomic_file, write_json
+from stages.io import atomic_dir, atomic_file, partial_dir, replace_dir, write_json
 from stages.policies import SCRIPTED_KIND
 from stages.tracking import Tracker
 
@@ -114,11 +113,6 @@ def _scripted(task: Task, cfg: TrainExpertConfig, out: Path) -> dict[str, Any]:
 # -- MAPPO ---------------------------------------------------------------------------------------
 
 
-def partial_dir(out: Path) -> Path:
-    """Where an unfinished run keeps its checkpoints."""
-    return out.with_name(out.name + ".partial")
-
-
 def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, resume: bool) -> dict[str, Any]:
     work = partial_dir(out)
     if resume:
@@ -151,10 +145,7 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
         _learning_curve(trainer.history, metrics, work / "learning_curve.png", task)
     finally:
         live.close()
-    with atomic_dir(out) as tmp:
-        for entry in work.iterdir():
-            os.replace(entry, tmp / entry.name)
-    shutil.rmtree(work, ignore_errors=True)
+    replace_dir(work, out)
     _echo_summary(task, metrics, out)
     return metrics
 

@@ -28,12 +28,6 @@ from stages.io import atomic_dir, write_json
 from stages.policies import check_task, load_policy
 
 
-def _transitions(task, demos) -> tuple[TransitionBatch, torch.Tensor]:
-    obs, next_obs = demos.observations(task)
-    return (TransitionBatch(obs, demos.action, next_obs, demos.state, demos.next_state, demos.terminated.bool()),
-            demos.reward)
-
-
 def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out: str | Path) -> dict:
     model, out = Path(model), Path(out)
     if cfg.episodes < 1:
@@ -62,15 +56,12 @@ def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out
     k, s2 = cfg.recovery_episodes, cfg.seed + 1000
     ex_demos, _ = collect(task, load_policy(expert_spec, task, seed=s2), k, s2, {})
     ot_demos = [collect(task, p, k, s2 + i + 1, {})[0] for i, p in enumerate((rand_pol, learned_pol))]
-    ex_batch, ex_true = _transitions(task, ex_demos)
+    ex_true, ot_true = ex_demos.reward, torch.cat([d.reward for d in ot_demos])
     with torch.no_grad():
-        c_ex = correlation(disc.recovered_reward(ex_batch), ex_true)
-        parts = [_transitions(task, d) for d in ot_demos]
-        ot_batch = TransitionBatch.cat([p[0] for p in parts])
-        ot_true = torch.cat([p[1] for p in parts])
-        c_ot = correlation(disc.recovered_reward(ot_batch), ot_true)
-        both = correlation(torch.cat([disc.recovered_reward(ex_batch), disc.recovered_reward(ot_batch)]),
-                           torch.cat([ex_true, ot_true]))
+        r_ex = disc.recovered_reward(TransitionBatch.from_demos(ex_demos, task))
+        r_ot = disc.recovered_reward(TransitionBatch.cat([TransitionBatch.from_demos(d, task) for d in ot_demos]))
+    c_ex, c_ot = correlation(r_ex, ex_true), correlation(r_ot, ot_true)
+    both = correlation(torch.cat([r_ex, r_ot]), torch.cat([ex_true, ot_true]))
 
     metrics = {
         "task": task.name, "n_agents": task.n_agents, "algo": info.get("algo"), "variant": info.get("variant"),

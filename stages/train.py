@@ -29,7 +29,7 @@ from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_payload
 from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy
-from stages.io import atomic_file, replace_dir, write_json
+from stages.io import atomic_file, partial_dir, replace_dir, write_json
 from stages.tracking import Tracker, plot_curves
 
 VARIANTS = {(False, False): "none", (True, False): "normal", (True, True): "sad", (False, True): "sad-only"}
@@ -64,9 +64,7 @@ def expert_batch(task, demos_path: Path, cfg: TrainConfig) -> tuple[TransitionBa
         raise SgfError(f"demos: {demos_path} is augmented, but train.sgda is off (pass the original file, or --sgda)")
     sel = {"transitions": cfg.n_demos} if cfg.demo_unit == "transitions" else {"episodes": cfg.n_demos}
     d = read_demos(demos_path, task, augmented=cfg.sgda, **sel)
-    obs, next_obs = d.observations(task)
-    batch = TransitionBatch(obs.float(), d.action.float(), next_obs.float(), d.state.float(), d.next_state.float(),
-                            d.terminated.bool())
+    batch = TransitionBatch.from_demos(d, task)
     info = {"path": str(demos_path), "sha256": file_sha256(demos_path), "rows": len(d),
             "source_transitions": len(d) // meta.images, "images": meta.images, "producer": meta.producer,
             "augmented": meta.augmented}
@@ -90,7 +88,7 @@ def run(task_cfg: TaskConfig, cfg: TrainConfig, demos: str | Path, out: str | Pa
     task = make_task(task_cfg)
     demos, out = Path(demos), Path(out)
     expert, demos_info = expert_batch(task, demos, cfg)
-    work = out.with_name(out.name + ".partial")
+    work = partial_dir(out)
     identity = {"task": task.name, "n_agents": task.n_agents, "algo": cfg.algo, "variant": variant_of(cfg),
                 "demos": cfg.n_demos, "demo_unit": cfg.demo_unit, "seed": cfg.seed}
     trainer = _trainer(task, expert, cfg)

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from sgf_cli.envs import Task
+from sgf_cli.envs.base import select
 from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import Discriminator
 
@@ -30,11 +31,6 @@ def correlation(learned: torch.Tensor, true: torch.Tensor) -> Correlation:
 
 
 @torch.no_grad()
-def recovered_reward(disc: Discriminator, batch: TransitionBatch) -> torch.Tensor:
-    return disc.recovered_reward(batch)
-
-
-@torch.no_grad()
 def reward_landscape(
     disc: Discriminator, task: Task, state, agent: int, actions: torch.Tensor, grid: int = 41,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -49,8 +45,7 @@ def reward_landscape(
     k = cand.shape[0]
     acts = actions.expand(k, -1, -1).clone()
     acts[:, agent] = cand
-    rep = type(state)(**{f: getattr(state, f).expand(k, *getattr(state, f).shape[1:]).clone()
-                         for f in state.__dataclass_fields__})
+    rep = select(state, torch.zeros(k, dtype=torch.long))  # the state, k times
     nxt, _, term, _ = task.step(rep, acts)
     batch = TransitionBatch(task.observe(rep), acts.clamp(-1, 1), task.observe(nxt), task.global_state(rep),
                             task.global_state(nxt), term)

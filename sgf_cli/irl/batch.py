@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import torch
 
 from sgf_cli.envs import Task
+
+if TYPE_CHECKING:
+    from sgf_cli.data import Demos
 
 
 @dataclass(frozen=True)
@@ -28,6 +32,12 @@ class TransitionBatch:
 
     def index(self, idx: torch.Tensor) -> TransitionBatch:
         return TransitionBatch(*(getattr(self, f)[idx] for f in _FIELDS))
+
+    @staticmethod
+    def from_demos(demos: Demos, task: Task) -> TransitionBatch:
+        """The rows of a demo file (observations derived from the states where the file has none)."""
+        obs, next_obs = demos.observations(task)
+        return TransitionBatch(obs, demos.action, next_obs, demos.state, demos.next_state, demos.terminated.bool())
 
     @staticmethod
     def cat(batches: list[TransitionBatch]) -> TransitionBatch:

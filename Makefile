@@ -18,9 +18,7 @@ quickstart: $(STAMP)
 	$(BIN)/python -m stages.quickstart
 
 # One torch thread per process and one pytest worker per core: small tensors run fastest that way.
-test: $(STAMP)
-	$(BIN)/ruff check .
-	$(BIN)/lint-imports
+test: lint
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n auto --dist loadfile
 
 lint: $(STAMP)

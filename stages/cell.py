@@ -288,9 +288,8 @@ def run_cell(job: CellJob) -> dict[str, Any]:
     t0 = time.perf_counter()
     train.run(job.task, job.train, demos, cell.model)
     t1 = time.perf_counter()
-    evaluate.run(job.task, job.evaluate, cell.model, cell.eval)
+    metrics = dict(evaluate.run(job.task, job.evaluate, cell.model, cell.eval))
     t2 = time.perf_counter()
-    metrics = json.loads((cell.eval / "metrics.json").read_text())
     for k, v in cell.identity().items():
         if k in metrics and metrics[k] != v and k != "seed":
             raise SgfError(f"cell {cell.id}: the evaluation reports {k}={metrics[k]!r}, the cell is {v!r}")

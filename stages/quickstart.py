@@ -93,7 +93,7 @@ def standin(robots: int, log: Path) -> Iterator[str]:
 
 def main() -> None:
     from stages import export, report, sweep
-    from stages.cell import Cell
+    from stages.cell import Cell, grid_cells
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # as the sgf command: small tensors, one thread each
     t0 = time.perf_counter()
@@ -102,8 +102,7 @@ def main() -> None:
     params.write_text(params_text())
     config.validate_file(params)
     grid = config.load(config.GridConfig, "grid", params)
-    cells = [Cell(GRID_ROOT, t, n, m, a, v, s) for t in grid.tasks for n in grid.agents for m in grid.demos
-             for a in grid.algos for v in grid.variants for s in grid.seeds]
+    cells = grid_cells(grid, GRID_ROOT)
     team = cells[0].team
 
     _say(f"1/4  expert, demos, D4 images, then {len(cells)} grid cells (rendezvous, N = 5, M = 100: MA-AIRL "

@@ -59,7 +59,6 @@ class AdversarialTrainer:
         self.disc: Discriminator = make_discriminator(task, cfg.disc)
         torch.random.set_rng_state(torch_state)
         self.opt = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc_lr)
-        self.round = 0
         self.history: list[dict[str, float]] = []
         self._last_return = math.nan
 
@@ -94,6 +93,11 @@ class AdversarialTrainer:
         logp = self.logp(generated.obs, generated.action) if self.uses_logp else None
         return self.disc.policy_reward(generated, logp).reshape(shape)
 
+    @property
+    def round(self) -> int:
+        """Rounds trained: one MAPPO update each, so the generator's iteration count."""
+        return self.mappo.iteration
+
     def train_round(self) -> dict[str, float]:
         rollout = self.mappo.collect()
         generated = rollout_transitions(rollout)
@@ -103,7 +107,6 @@ class AdversarialTrainer:
             raise FloatingPointError(f"discriminator reward is not finite at round {self.round + 1}")
         gstats = self.mappo.update(rollout, r)
         self.mappo.iteration += 1
-        self.round += 1
         if rollout.episode_returns.numel():  # episodes may span rollouts: keep the latest finished ones
             self._last_return = float(rollout.episode_returns.mean())
         ret = self._last_return
@@ -130,6 +133,5 @@ class AdversarialTrainer:
         self.disc.load_state_dict(d["disc"])
         self.opt.load_state_dict(d["opt"])
         self.generator.set_state(d["rng"])
-        self.round = int(d["round"])
         self._last_return = float(d["last_return"])
         self.history = [dict(h) for h in d["history"]]

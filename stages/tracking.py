@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shutil
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -10,7 +11,7 @@ from pathlib import Path
 from stages.io import atomic_file
 
 
-def _live(directory: Path, resume: bool):
+def _live(directory: Path):
     """A dvclive Live that only writes its files. Its DVC discovery is skipped: outside a DVC repo it
     runs `dvc init` in the enclosing Git repo (staging .dvc/ there), and in a Git repo without a commit
     it fails (SCMError "Empty git repo"); we save no DVC experiment and write no dvc.yaml anyway."""
@@ -25,14 +26,24 @@ def _live(directory: Path, resume: bool):
     logging.getLogger("dvclive").setLevel(logging.ERROR)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return FilesOnly(dir=str(directory), resume=resume, save_dvc_exp=False, dvcyaml=None)
+        return FilesOnly(dir=str(directory), save_dvc_exp=False, dvcyaml=None)
 
 
 class Tracker:
-    """dvclive logging of scalar metrics, one step per iteration (resumable)."""
+    """dvclive logging of scalar metrics, one step per iteration."""
 
-    def __init__(self, directory: Path, resume: bool = False):
-        self.live = _live(directory, resume)
+    def __init__(self, directory: Path):
+        self.live = _live(directory)
+
+    @classmethod
+    def from_history(cls, directory: Path, history: Sequence[dict[str, float]]) -> Tracker:
+        """A fresh log in `directory` holding `history`, one step per entry: on resume the log then matches
+        the checkpoint, even where a killed run had logged past it."""
+        shutil.rmtree(directory, ignore_errors=True)
+        tracker = cls(directory)
+        for stats in history:
+            tracker.log(stats)
+        return tracker
 
     def log(self, stats: dict[str, float]) -> None:
         for k, v in stats.items():

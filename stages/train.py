@@ -106,7 +106,7 @@ def run(task_cfg: TaskConfig, cfg: TrainConfig, demos: str | Path, out: str | Pa
     else:
         shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True, exist_ok=True)
-    tracker = Tracker(work / "dvclive", resume=resume and trainer.round > 0)
+    tracker = Tracker.from_history(work / "dvclive", trainer.history)
     t0 = time.perf_counter()
     steps_done = 0
     bar = tqdm(total=cfg.iterations, initial=trainer.round, desc=f"train {cfg.algo} {variant_of(cfg)}",

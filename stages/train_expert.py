@@ -211,7 +211,7 @@ def _loop(trainer: Mappo, cfg: TrainExpertConfig, work: Path, live: Tracker, war
     try:
         while trainer.iteration < cfg.iterations:
             stats = trainer.train_iteration()
-            _log_live(live, stats)
+            live.log(_curve_stats(stats))
             bar.update(1)
             bar.set_postfix({"return": f"{stats['episode_return']:.1f}",
                              "steps/s": f"{stats['agent_steps_per_s']:.0f}"}, refresh=False)
@@ -234,17 +234,12 @@ def _save_checkpoint(trainer: Mappo, cfg: TrainExpertConfig, work: Path, warm: d
 
 
 def _live(work: Path, history: list[dict[str, float]]) -> Tracker:
-    """A dvclive logger in work/dvclive, refilled from the checkpoint's history on resume (so the
-    log matches the weights even if the killed run logged further than its last checkpoint)."""
-    shutil.rmtree(work / "dvclive", ignore_errors=True)
-    live = Tracker(work / "dvclive")
-    for stats in history:
-        _log_live(live, stats)
-    return live
+    """A dvclive logger in work/dvclive, refilled from the checkpoint's history on resume."""
+    return Tracker.from_history(work / "dvclive", [_curve_stats(h) for h in history])
 
 
-def _log_live(live: Tracker, stats: dict[str, float]) -> None:
-    live.log({f"train/{key}": stats[key] for key in CURVE_KEYS if key in stats})
+def _curve_stats(stats: dict[str, float]) -> dict[str, float]:
+    return {f"train/{key}": stats[key] for key in CURVE_KEYS if key in stats}
 
 
 def _learning_curve(history: list[dict[str, float]], metrics: dict, path: Path, task: Task) -> None:

@@ -94,6 +94,30 @@ def test_a_killed_run_resumes_from_its_partial_checkpoint(demos, tmp_path, monke
     assert res["rounds"] == 4 and (out / "policy.pt").is_file()
 
 
+def test_a_resumed_log_holds_each_round_once(demos, tmp_path, monkeypatch):
+    """Killed after round 3 with a checkpoint at round 2: round 3 is trained again, and logged once."""
+    out = tmp_path / "model"
+    from sgf_cli.irl import trainer as tr
+
+    calls = {"n": 0}
+    real = tr.AdversarialTrainer.train_round
+
+    def dies_on_fourth(self):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real(self)
+
+    cfg = replace(TINY, iterations=4, checkpoint_every=2)
+    monkeypatch.setattr(tr.AdversarialTrainer, "train_round", dies_on_fourth)
+    with pytest.raises(KeyboardInterrupt):
+        train.run(TASK, cfg, demos["aug"], out)
+    monkeypatch.setattr(tr.AdversarialTrainer, "train_round", real)
+    train.run(TASK, cfg, demos["aug"], out, resume=True)
+    logged = (out / "dvclive" / "plots" / "metrics" / "true_return.tsv").read_text().splitlines()
+    assert [line.split("\t")[0] for line in logged] == ["step", "0", "1", "2", "3"]
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

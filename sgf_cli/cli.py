@@ -233,9 +233,7 @@ def train(
     cfg = load(TrainConfig, "train", _params(params), set_, algo=algo, sgda=sgda, sad=sad, n_demos=n_demos,
                demo_unit=demo_unit, iterations=iterations, disc_steps=disc_steps, disc_batch=disc_batch,
                num_envs=num_envs, seed=seed)
-    res = stage.run(_task_cfg(params, set_, task, n_agents), cfg, demos, out, resume=resume)
-    typer.echo(f"wrote {out}: {res['rounds']} rounds in {res['seconds']:.0f} s, true return (last rounds) "
-               f"{res['final_true_return']:.2f}, {res['agent_steps_per_s']:.0f} agent-steps/s")
+    stage.run(_task_cfg(params, set_, task, n_agents), cfg, demos, out, resume=resume)
 
 
 @app.command()
@@ -478,11 +476,7 @@ def cell(
     dvc.yaml's grid stages run this; `sgf sweep` runs the same code."""
     from stages import cell as stage
 
-    p = _params(params)
-    c = stage.make_cell(root, task, n_agents, demos, algo, variant, seed)
-    m = stage.run_cell(stage.cell_job(c, p, set_))
-    typer.echo(f"cell {c.id}: return {m['return_mean']:.2f} ± {m['return_std']:.2f}, normalised score "
-               f"{m['normalized_score']:.2f} -> {c.metrics}")
+    stage.run(stage.make_cell(root, task, n_agents, demos, algo, variant, seed), _params(params), set_)
 
 
 @app.command()
@@ -537,8 +531,7 @@ def report(
 
     p = _params(params)
     cfg = load(ReportConfig, "report", p, set_, paper=paper_csv)
-    default = [d for d in (Path("data/grid"), Path("data/paper"), Path("data/deploy")) if d.exists()]
-    stage.run(cfg, inputs or default or [Path("data/grid")], out)
+    stage.run(cfg, inputs or stage.default_inputs(), out)
 
 
 def main() -> None:

@@ -23,6 +23,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import typer
+
 from sgf_cli import __version__
 from sgf_cli.config import (
     ALGOS,
@@ -241,6 +243,14 @@ def make_cell(root: str, task: str, n_agents: int, demos: int, algo: str, varian
 
 
 # --- running ---------------------------------------------------------------------------------------
+
+
+def run(cell: Cell, params_file: str | Path | None, sets: list[str] | None = None) -> dict[str, Any]:
+    """`sgf cell`: run one cell with the params' configs and say how it did."""
+    m = run_cell(cell_job(cell, params_file, sets))
+    typer.echo(f"cell {cell.id}: return {m['return_mean']:.2f} ± {m['return_std']:.2f}, normalised score "
+               f"{m['normalized_score']:.2f} -> {cell.metrics}")
+    return m
 
 
 # Paths are relative to the working directory, as in a DVC stage: the paths recorded in the artefacts

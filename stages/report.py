@@ -54,6 +54,14 @@ def paper_text(cfg: ReportConfig) -> str:
     return resources.files("sgf_cli").joinpath("resources/paper_results.csv").read_text()
 
 
+def default_inputs() -> list[Path]:
+    """Where the grid, the paper's grid and deploy runs land, those that exist (the grid if none does)."""
+    from stages.cell import GRID_ROOT, PAPER_ROOT
+
+    found = [d for d in (Path(GRID_ROOT), Path(PAPER_ROOT), Path("data/deploy")) if d.exists()]
+    return found or [Path(GRID_ROOT)]
+
+
 def run(cfg: ReportConfig, inputs: list[Path], out: Path) -> dict[str, Any]:
     try:
         paper = rep.read_paper(paper_text(cfg))

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import typer
 from tqdm import tqdm
 
 from sgf_cli import __version__
@@ -155,4 +156,6 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
                         ("disc_acc_expert", "disc. accuracy: expert"), ("disc_acc_generated", "disc. accuracy: gen."),
                         ("disc_loss", "L"), ("disc_loss_sym", "L_S")))
     replace_dir(work, out)
+    typer.echo(f"wrote {out}: {summary['rounds']} rounds in {summary['seconds']:.0f} s, true return (last rounds) "
+               f"{summary['final_true_return']:.2f}, {summary['agent_steps_per_s']:.0f} agent-steps/s")
     return summary

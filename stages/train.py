@@ -72,27 +72,32 @@ def expert_batch(task, demos_path: Path, cfg: TrainConfig) -> tuple[TransitionBa
     return batch, info
 
 
-def _trainer(task, expert: TransitionBatch, cfg: TrainConfig) -> AdversarialTrainer:
-    mappo = MappoConfig(num_envs=cfg.num_envs, rollout_steps=cfg.rollout_steps, epochs=cfg.epochs,
-                        minibatches=cfg.minibatches, lr=cfg.lr, entropy_coef=cfg.entropy_coef,
-                        hidden=(cfg.hidden, cfg.hidden))
-    spec = DiscriminatorSpec(algo=cfg.algo, hidden=(cfg.disc_hidden, cfg.disc_hidden), shared=cfg.shared_disc,
-                             inputs=cfg.disc_input, gail_reward=cfg.gail_reward, state_only=cfg.state_only,
-                             gamma=mappo.gamma)
-    adv = AdversarialConfig(disc=spec, sad=cfg.sad, disc_steps=cfg.disc_steps, disc_batch=cfg.disc_batch,
-                            disc_lr=cfg.disc_lr)
-    return AdversarialTrainer(task, expert, mappo, adv, seed=cfg.seed)
+def _configs(cfg: TrainConfig) -> tuple[MappoConfig, AdversarialConfig]:
+    """The library's configs of a run; their own range checks become one-line errors naming the key."""
+    try:
+        mappo = MappoConfig(num_envs=cfg.num_envs, rollout_steps=cfg.rollout_steps, epochs=cfg.epochs,
+                            minibatches=cfg.minibatches, lr=cfg.lr, entropy_coef=cfg.entropy_coef,
+                            hidden=(cfg.hidden, cfg.hidden))
+        spec = DiscriminatorSpec(algo=cfg.algo, hidden=(cfg.disc_hidden, cfg.disc_hidden), shared=cfg.shared_disc,
+                                 inputs=cfg.disc_input, gail_reward=cfg.gail_reward, state_only=cfg.state_only,
+                                 gamma=mappo.gamma)
+        adv = AdversarialConfig(disc=spec, sad=cfg.sad, disc_steps=cfg.disc_steps, disc_batch=cfg.disc_batch,
+                                disc_lr=cfg.disc_lr)
+    except ValueError as e:
+        raise SgfError(f"train.{e}") from None
+    return mappo, adv
 
 
 def run(task_cfg: TaskConfig, cfg: TrainConfig, demos: str | Path, out: str | Path, resume: bool = False) -> dict:
     _check(cfg)
+    mappo, adv = _configs(cfg)
     task = make_task(task_cfg)
     demos, out = Path(demos), Path(out)
     expert, demos_info = expert_batch(task, demos, cfg)
     work = partial_dir(out)
     identity = {"task": task.name, "n_agents": task.n_agents, "algo": cfg.algo, "variant": variant_of(cfg),
                 "demos": cfg.n_demos, "demo_unit": cfg.demo_unit, "seed": cfg.seed}
-    trainer = _trainer(task, expert, cfg)
+    trainer = AdversarialTrainer(task, expert, mappo, adv, seed=cfg.seed)
     ckpt = work / "checkpoint.pt"
     if resume:
         if not ckpt.is_file() and (out / "checkpoint.pt").is_file():  # a finished run, asked for more rounds

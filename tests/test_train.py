@@ -127,6 +127,7 @@ def test_a_resumed_log_holds_each_round_once(demos, tmp_path, monkeypatch):
         (["--task", "pursuit", "--demos", "{aug}"], "task is rendezvous, expected pursuit"),
         (["--n-demos", "100000", "--demos", "{aug}"], "transitions, 100000 requested"),
         (["--algo", "bc", "--demos", "{aug}"], "train.algo"),
+        (["--set", "train.lr=0", "--demos", "{aug}"], "train.lr: must be positive"),
         (["--demos", "{missing}"], "no such file"),
     ],
 )

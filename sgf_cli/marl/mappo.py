@@ -95,7 +95,6 @@ class Rollout:
     terminated: torch.Tensor  # [T, B] bool: ended by the task (no bootstrap)
     truncated: torch.Tensor  # [T, B] bool: the time limit (bootstraps from next_values)
     episode_returns: torch.Tensor  # [E] true return of each episode that ended in this rollout
-    episode_lengths: torch.Tensor  # [E]
     episode_terminated: torch.Tensor  # [E] bool
 
     @property
@@ -138,7 +137,7 @@ class Mappo:
         """Run the current stochastic policy for rollout_steps steps of every world."""
         T, env = self.cfg.rollout_steps, self.env
         obs_l, nobs_l, act_l, app_l, logp_l, val_l, gs_l, ngs_l, rew_l, term_l, trunc_l = ([] for _ in range(11))
-        ep_ret, ep_len, ep_term = [], [], []
+        ep_ret, ep_term = [], []
         obs = self.obs
         gs = env.global_state()
         for _ in range(T):
@@ -162,7 +161,6 @@ class Mappo:
             done = out.terminated | out.truncated
             if bool(done.any()):
                 ep_ret.append(out.episode_return[done])
-                ep_len.append(out.episode_length[done])
                 ep_term.append(out.terminated[done])
             obs = out.obs
             gs = env.global_state()
@@ -176,7 +174,6 @@ class Mappo:
             global_state=torch.stack(gs_l), next_global_state=next_gs, reward=torch.stack(rew_l),
             terminated=torch.stack(term_l), truncated=torch.stack(trunc_l),
             episode_returns=torch.cat(ep_ret) if ep_ret else empty,
-            episode_lengths=torch.cat(ep_len) if ep_len else empty.long(),
             episode_terminated=torch.cat(ep_term) if ep_term else empty.bool(),
         )
 

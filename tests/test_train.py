@@ -72,48 +72,37 @@ def test_resume_reaches_the_same_weights(demos, tmp_path):
         torch.testing.assert_close(da[k], db[k], rtol=0, atol=1e-6)
 
 
-def test_a_killed_run_resumes_from_its_partial_checkpoint(demos, tmp_path, monkeypatch):
-    out = tmp_path / "model"
+def killed_then_resumed(demos, out: Path, cfg: TrainConfig, killed_at: int, monkeypatch) -> dict:
+    """Train until round `killed_at` is interrupted (as by Ctrl-C), then resume to the end."""
     from sgf_cli.irl import trainer as tr
 
     calls = {"n": 0}
     real = tr.AdversarialTrainer.train_round
 
-    def dies_on_third(self):
+    def dies(self):
         calls["n"] += 1
-        if calls["n"] == 3:
+        if calls["n"] == killed_at:
             raise KeyboardInterrupt
         return real(self)
 
-    monkeypatch.setattr(tr.AdversarialTrainer, "train_round", dies_on_third)
+    monkeypatch.setattr(tr.AdversarialTrainer, "train_round", dies)
     with pytest.raises(KeyboardInterrupt):
-        train.run(TASK, replace(TINY, iterations=4), demos["aug"], out)
-    assert not out.exists() and (tmp_path / "model.partial" / "checkpoint.pt").is_file()
+        train.run(TASK, cfg, demos["aug"], out)
+    assert not out.exists() and (out.with_name(out.name + ".partial") / "checkpoint.pt").is_file()
     monkeypatch.setattr(tr.AdversarialTrainer, "train_round", real)
-    res = train.run(TASK, replace(TINY, iterations=4), demos["aug"], out, resume=True)
+    return train.run(TASK, cfg, demos["aug"], out, resume=True)
+
+
+def test_a_killed_run_resumes_from_its_partial_checkpoint(demos, tmp_path, monkeypatch):
+    out = tmp_path / "model"
+    res = killed_then_resumed(demos, out, replace(TINY, iterations=4), 3, monkeypatch)
     assert res["rounds"] == 4 and (out / "policy.pt").is_file()
 
 
 def test_a_resumed_log_holds_each_round_once(demos, tmp_path, monkeypatch):
     """Killed after round 3 with a checkpoint at round 2: round 3 is trained again, and logged once."""
     out = tmp_path / "model"
-    from sgf_cli.irl import trainer as tr
-
-    calls = {"n": 0}
-    real = tr.AdversarialTrainer.train_round
-
-    def dies_on_fourth(self):
-        calls["n"] += 1
-        if calls["n"] == 4:
-            raise KeyboardInterrupt
-        return real(self)
-
-    cfg = replace(TINY, iterations=4, checkpoint_every=2)
-    monkeypatch.setattr(tr.AdversarialTrainer, "train_round", dies_on_fourth)
-    with pytest.raises(KeyboardInterrupt):
-        train.run(TASK, cfg, demos["aug"], out)
-    monkeypatch.setattr(tr.AdversarialTrainer, "train_round", real)
-    train.run(TASK, cfg, demos["aug"], out, resume=True)
+    killed_then_resumed(demos, out, replace(TINY, iterations=4, checkpoint_every=2), 4, monkeypatch)
     logged = (out / "dvclive" / "plots" / "metrics" / "true_return.tsv").read_text().splitlines()
     assert [line.split("\t")[0] for line in logged] == ["step", "0", "1", "2", "3"]
 

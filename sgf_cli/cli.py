@@ -29,6 +29,8 @@ ParamsOpt = Annotated[Path | None, typer.Option("--params", help="params.yaml to
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override any key: section.key=value (repeatable).")]
 TaskOpt = Annotated[str | None, typer.Option("--task", help="rendezvous | pursuit | vicsek (task.name).")]
 AgentsOpt = Annotated[int | None, typer.Option("--n-agents", help="Number of agents (task.n_agents).")]
+ForceOpt = Annotated[bool, typer.Option(
+    "--force", help="Replace an --out folder that sgf did not write (never one that is or holds an input).")]
 
 
 def _params(path: Path | None) -> Path | None:
@@ -119,6 +121,7 @@ def train_expert(
     seed: Annotated[int | None, typer.Option(help="Random seed (train_expert.seed).")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue a killed run from OUT.partial/checkpoint.pt, "
                                          "or extend a finished one from OUT/checkpoint.pt to --iterations.")] = False,
+    force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -132,7 +135,7 @@ def train_expert(
 
     cfg = load(TrainExpertConfig, "train_expert", _params(params), set_, expert=expert, iterations=iterations,
                seed=seed)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, out, resume=resume)
+    stage.run(_task_cfg(params, set_, task, n_agents), cfg, out, resume=resume, force=force)
 
 
 @app.command()
@@ -222,6 +225,7 @@ def train(
     num_envs: Annotated[int | None, typer.Option(help="Worlds the generator runs at once (train.num_envs).")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed (train.seed).")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue a killed run from its last checkpoint.")] = False,
+    force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -233,7 +237,7 @@ def train(
     cfg = load(TrainConfig, "train", _params(params), set_, algo=algo, sgda=sgda, sad=sad, n_demos=n_demos,
                demo_unit=demo_unit, iterations=iterations, disc_steps=disc_steps, disc_batch=disc_batch,
                num_envs=num_envs, seed=seed)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, demos, out, resume=resume)
+    stage.run(_task_cfg(params, set_, task, n_agents), cfg, demos, out, resume=resume, force=force)
 
 
 @app.command()
@@ -245,6 +249,7 @@ def evaluate(
     seed: Annotated[int | None, typer.Option(help="Random seed (evaluate.seed).")] = None,
     expert: Annotated[str | None, typer.Option(help="Expert to compare with (default: the one that made the demos) "
                                                "(evaluate.expert).")] = None,
+    force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -254,7 +259,7 @@ def evaluate(
     from stages import evaluate as stage
 
     cfg = load(EvaluateConfig, "evaluate", _params(params), set_, episodes=episodes, seed=seed, expert=expert)
-    stage.run(None, cfg, model, out)
+    stage.run(None, cfg, model, out, force=force)
 
 
 # --- export and deploy to robots, the stand-in fleet, recording demos on robots (issue 6) ---------
@@ -291,6 +296,7 @@ def export(
     pairs: Annotated[int | None, typer.Option(help="Recorded input/output pairs deploy re-checks "
                                               "(export.pairs).")] = None,
     seed: Annotated[int | None, typer.Option(help="Seeds the states the pairs are recorded on (export.seed).")] = None,
+    force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -301,7 +307,7 @@ def export(
     from stages import export as stage
 
     cfg = load(ExportConfig, "export", _params(params), set_, pairs=pairs, seed=seed)
-    stage.run(cfg, policy, out)
+    stage.run(cfg, policy, out, force=force)
 
 
 deploy_app = typer.Typer(help="Run a policy on a fleet (`sgf deploy`), or check the fleet first (`sgf deploy "
@@ -335,6 +341,7 @@ def deploy(
     fault: FaultOpt = None,
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
+    force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -348,7 +355,7 @@ def deploy(
 
     cfg = _deploy_cfg(params, set_, backend=backend, url=url, robots=robots, config=config, duration=duration,
                       rate=rate, arm=arm, heading_test=heading_test, seed=seed)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, policy, out, fault)
+    stage.run(_task_cfg(params, set_, task, n_agents), cfg, policy, out, fault, force=force)
 
 
 @deploy_app.command("check")
@@ -520,6 +527,7 @@ def report(
                                       "report.json.")] = Path("data/report"),
     paper_csv: Annotated[str | None, typer.Option(
         "--paper", help="The published numbers (CSV); default: the copy packaged with sgf (report.paper).")] = None,
+    force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
 ) -> None:

@@ -16,16 +16,18 @@ from sgf_cli.data import DemoWriter, augment, augmented_meta, concat, file_sha25
 from sgf_cli.envs import TaskParamError
 from sgf_cli.errors import SgfError
 from sgf_cli.symmetry import parse_group
-from stages.io import atomic_file
+from stages.io import atomic_file, claim
 
 CHUNK = 16384  # source rows per written batch (x |G| rows: one row group)
 EXACT_TOLERANCE = 1e-3  # an exact symmetry's images replay to rounding (~1e-5 at most); more is a bug
 
 
 def run(cfg: AugmentConfig, src: str | Path, out: str | Path, expect: TaskConfig | None = None) -> dict:
-    src, out = Path(src), Path(out)
-    if out.resolve() == src.resolve():
-        raise SgfError("augment: --out must differ from --in")
+    with claim(out, (src,), folder=False):
+        return _run(cfg, Path(src), Path(out), expect)
+
+
+def _run(cfg: AugmentConfig, src: Path, out: Path, expect: TaskConfig | None) -> dict:
     if cfg.check < 0:
         raise SgfError(f"augment.check: must not be negative, got {cfg.check}")
     try:

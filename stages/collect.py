@@ -13,7 +13,7 @@ from sgf_cli.config import CollectConfig, TaskConfig, make_task
 from sgf_cli.data import collect, file_sha256, write_demos
 from sgf_cli.envs import Task
 from sgf_cli.errors import SgfError
-from stages.io import atomic_file
+from stages.io import atomic_file, claim
 from stages.policies import is_builtin, load_policy, resolve
 
 
@@ -23,11 +23,17 @@ def expert_hash(spec: str, task: Task) -> str:
 
 
 def run(task_cfg: TaskConfig, cfg: CollectConfig, out: str | Path) -> dict:
+    task = make_task(task_cfg)
+    inputs = () if is_builtin(cfg.expert, task) else (cfg.expert,)
+    with claim(out, inputs, folder=False):
+        return _run(task, cfg, Path(out))
+
+
+def _run(task: Task, cfg: CollectConfig, out: Path) -> dict:
     if cfg.episodes < 1:
         raise SgfError(f"collect.episodes: must be at least 1, got {cfg.episodes}")
     if cfg.num_envs < 1:
         raise SgfError(f"collect.num_envs: must be at least 1, got {cfg.num_envs}")
-    task = make_task(task_cfg)
     # seed + 1 seeds the rule's noise (or sampling) as `sgf rollout` does, so the episodes are the ones it scores.
     policy = load_policy(cfg.expert, task, deterministic=cfg.deterministic, seed=cfg.seed + 1)
     producer = {"sgf_version": __version__, "stage": "collect", "expert": cfg.expert,

@@ -27,7 +27,7 @@ from sgf_cli.deploy.protocol import is_loopback
 from sgf_cli.deploy.runner import PolicyMismatch, verify
 from sgf_cli.deploy.simulator import Fault, FleetSim, SimParams, parse_fault
 from sgf_cli.errors import SgfError
-from stages.io import atomic_dir, write_json
+from stages.io import atomic_dir, claim, write_json
 
 BUILTIN = ("scripted", "random")
 
@@ -165,8 +165,17 @@ def raise_terminated(signum, frame) -> None:
 # -- sgf deploy --------------------------------------------------------------------------------
 
 
-def run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: str | Path, faults: list[str] | None = None
-        ) -> dict:
+def run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: str | Path, faults: list[str] | None = None,
+        force: bool = False) -> dict:
+    """The run log's folder is claimed (checked writable, locked) before anything connects or moves.
+    force: replace an --out folder sgf did not write."""
+    inputs = () if policy in ("scripted", "random") else (policy,)
+    with claim(out, inputs, force=force):
+        return _run(task_cfg, cfg, policy, Path(out), faults, force)
+
+
+def _run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: Path, faults: list[str] | None,
+         force: bool) -> dict:
     if not cfg.duration > 0:
         raise SgfError(f"deploy.duration: must be positive, got {cfg.duration}")
     decide, task, info = policy_for(policy, task_cfg, cfg.seed)
@@ -200,13 +209,12 @@ def run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: str | Path, f
         backend.close()
         metrics = {**ctl.metrics(result), **info, "backend": cfg.backend,
                    "url": cfg.url if cfg.backend == "rosbridge" else None}
-        out = Path(out)
         if len(result.log):
             meta = {"task": task, "fleet": fleet.to_dict(), "policy": info, "preflight": result.preflight}
             table = result.log.table(meta)
             import pyarrow.parquet as pq
 
-            with atomic_dir(out) as tmp:
+            with atomic_dir(out, force=force) as tmp:
                 pq.write_table(table, tmp / "run.parquet")
                 write_json(tmp / "metrics.json", metrics)
             _summary(metrics, out)

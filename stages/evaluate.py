@@ -24,12 +24,18 @@ from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import disc_from_payload
 from sgf_cli.marl.mappo import actor_policy
 from sgf_cli.marl.policy import load_policy_file, read_torch_file
-from stages.io import atomic_dir, write_json
+from stages.io import atomic_dir, claim, write_json
 from stages.policies import check_task, load_policy
 
 
-def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out: str | Path) -> dict:
-    model, out = Path(model), Path(out)
+def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out: str | Path,
+        force: bool = False) -> dict:
+    """force: replace an --out folder sgf did not write."""
+    with claim(out, (model,), force=force):
+        return _run(task_cfg, cfg, Path(model), Path(out), force)
+
+
+def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Path, force: bool) -> dict:
     if cfg.episodes < 1:
         raise SgfError(f"evaluate.episodes: must be at least 1, got {cfg.episodes}")
     info_path = model / "train.json"
@@ -84,7 +90,7 @@ def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out
     state = task.state_from_vector(ex_demos.state[row : row + 1], ex_demos.step[row : row + 1].long())
     axis, land = reward_landscape(disc, task, state, 0, ex_demos.action[row : row + 1].clone())
     label = f"{info.get('algo')} {info.get('variant')} M={info.get('demos')}"
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, force=force) as tmp:
         write_json(tmp / "metrics.json", metrics)
         plot_landscape(tmp / "reward_landscape.png", axis, land, ex_demos.action[row, 0].numpy(),
                        state, task, f"learned reward of agent 0 ({label})")

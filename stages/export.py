@@ -12,11 +12,18 @@ from sgf_cli.data import file_sha256
 from sgf_cli.deploy.runner import PolicyMismatch
 from sgf_cli.envs import TaskParamError, task_from_params
 from sgf_cli.errors import SgfError
-from stages.io import atomic_dir
+from stages.io import atomic_dir, claim
 from stages.policies import resolve
 
 
-def run(cfg: ExportConfig, policy: str, out: str | Path) -> dict:
+def run(cfg: ExportConfig, policy: str, out: str | Path, force: bool = False) -> dict:
+    """force: replace an --out folder sgf did not write."""
+    inputs = () if policy in ("scripted", "random") else (policy,)
+    with claim(out, inputs, force=force):
+        return _run(cfg, policy, Path(out), force)
+
+
+def _run(cfg: ExportConfig, policy: str, out: Path, force: bool) -> dict:
     from sgf_cli.deploy.export import export_policy
     from sgf_cli.marl import load_policy_file
 
@@ -38,10 +45,9 @@ def run(cfg: ExportConfig, policy: str, out: str | Path) -> dict:
                                          pairs=cfg.pairs, seed=cfg.seed, atol=cfg.atol, opset=cfg.opset)
     except PolicyMismatch as e:
         raise SgfError(f"export: {e}") from None
-    out = Path(out)
     if out.resolve() == path.parent.resolve():
         raise SgfError("export: --out must be a folder of its own, not the policy's folder")
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, force=force) as tmp:
         (tmp / "policy.onnx").write_bytes(onnx_bytes)
         (tmp / "policy.json").write_text(json.dumps(spec, indent=1, sort_keys=True) + "\n")
     typer.echo(f"wrote {out}/policy.onnx ({len(onnx_bytes) / 1024:.0f} KiB, opset {cfg.opset}) and policy.json: "

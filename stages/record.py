@@ -18,10 +18,15 @@ from sgf_cli.deploy.fleet import FleetError
 from sgf_cli.deploy.loop import Terminated
 from sgf_cli.errors import SgfError
 from stages.deploy import fleet_for, make_backend, raise_terminated
-from stages.io import atomic_file
+from stages.io import atomic_file, claim
 
 
 def run(task_cfg: TaskConfig, cfg: DeployConfig, duration: float, out: str | Path, smooth: float = 0.05) -> dict:
+    with claim(out, folder=False):
+        return _run(task_cfg, cfg, duration, Path(out), smooth)
+
+
+def _run(task_cfg: TaskConfig, cfg: DeployConfig, duration: float, out: Path, smooth: float) -> dict:
     from sgf_cli.deploy.record import RecordError, Recording, to_demos
 
     if not duration > 0:

@@ -17,7 +17,7 @@ import typer
 from sgf_cli.config import ReportConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import report as rep
-from stages.io import atomic_dir
+from stages.io import atomic_dir, claim
 
 
 def find_metrics(inputs: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
@@ -62,7 +62,13 @@ def default_inputs() -> list[Path]:
     return found or [Path(GRID_ROOT)]
 
 
-def run(cfg: ReportConfig, inputs: list[Path], out: Path) -> dict[str, Any]:
+def run(cfg: ReportConfig, inputs: list[Path], out: Path, force: bool = False) -> dict[str, Any]:
+    """force: replace an --out folder sgf did not write."""
+    with claim(out, tuple(inputs), force=force):
+        return _run(cfg, inputs, Path(out), force)
+
+
+def _run(cfg: ReportConfig, inputs: list[Path], out: Path, force: bool) -> dict[str, Any]:
     try:
         paper = rep.read_paper(paper_text(cfg))
     except (KeyError, ValueError) as e:
@@ -72,7 +78,7 @@ def run(cfg: ReportConfig, inputs: list[Path], out: Path) -> dict[str, Any]:
         raise SgfError(f"report: no grid or deploy metrics.json under {', '.join(map(str, inputs))}")
     fig = rep.main_figure(runs, paper)
     rows = rep.comparisons(runs, deploys, paper)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, force=force) as tmp:
         (tmp / "report.md").write_text(rep.report_markdown(runs, deploys, paper))
         (tmp / "main.md").write_text(rep.main_table(runs, paper))
         (tmp / "ablation.md").write_text(rep.ablation_table(runs, paper))

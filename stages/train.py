@@ -30,7 +30,7 @@ from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_payload
 from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy
-from stages.io import atomic_file, partial_dir, replace_dir, write_json
+from stages.io import atomic_file, claim, partial_dir, replace_dir, write_json
 from stages.tracking import Tracker, plot_curves
 
 VARIANTS = {(False, False): "none", (True, False): "normal", (True, True): "sad", (False, True): "sad-only"}
@@ -88,11 +88,19 @@ def _configs(cfg: TrainConfig) -> tuple[MappoConfig, AdversarialConfig]:
     return mappo, adv
 
 
-def run(task_cfg: TaskConfig, cfg: TrainConfig, demos: str | Path, out: str | Path, resume: bool = False) -> dict:
+def run(task_cfg: TaskConfig, cfg: TrainConfig, demos: str | Path, out: str | Path, resume: bool = False,
+        force: bool = False) -> dict:
+    """force: replace an --out folder sgf did not write."""
     _check(cfg)
     mappo, adv = _configs(cfg)
     task = make_task(task_cfg)
     demos, out = Path(demos), Path(out)
+    with claim(out, (demos,), force=force):
+        return _train(task, cfg, mappo, adv, demos, out, resume, force)
+
+
+def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, demos: Path, out: Path,
+           resume: bool, force: bool) -> dict:
     expert, demos_info = expert_batch(task, demos, cfg)
     work = partial_dir(out)
     identity = {"task": task.name, "n_agents": task.n_agents, "algo": cfg.algo, "variant": variant_of(cfg),
@@ -136,11 +144,11 @@ def run(task_cfg: TaskConfig, cfg: TrainConfig, demos: str | Path, out: str | Pa
         bar.close()
         tracker.close()
     seconds = time.perf_counter() - t0
-    return _finish(task, cfg, trainer, work, out, identity, demos_info, seconds)
+    return _finish(task, cfg, trainer, work, out, identity, demos_info, seconds, force)
 
 
 def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out: Path, identity: dict,
-            demos_info: dict, seconds: float) -> dict:
+            demos_info: dict, seconds: float, force: bool) -> dict:
     hist = trainer.history
     tail = [h["true_return"] for h in hist[-10:] if math.isfinite(h["true_return"])]
     summary = {**identity, "rounds": trainer.round, "seconds": seconds,
@@ -160,7 +168,7 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
                 panels=(("true_return", "true return (logged, not trained on)"),
                         ("disc_acc_expert", "disc. accuracy: expert"), ("disc_acc_generated", "disc. accuracy: gen."),
                         ("disc_loss", "L"), ("disc_loss_sym", "L_S")))
-    replace_dir(work, out)
+    replace_dir(work, out, force=force)
     typer.echo(f"wrote {out}: {summary['rounds']} rounds in {summary['seconds']:.0f} s, true return (last rounds) "
                f"{summary['final_true_return']:.2f}, {summary['agent_steps_per_s']:.0f} agent-steps/s")
     return summary

@@ -34,7 +34,7 @@ from sgf_cli.evaluation.rollout import Policy, random_policy, rollout, scripted_
 from sgf_cli.marl import Mappo, MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy
 from sgf_cli.marl.pretrain import ImitationConfig, imitate
-from stages.io import atomic_dir, atomic_file, partial_dir, replace_dir, write_json
+from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_json
 from stages.policies import SCRIPTED_KIND
 from stages.tracking import Tracker
 
@@ -77,7 +77,9 @@ def warm_start_law(cfg: TrainExpertConfig, task: Task) -> str | None:
     return law
 
 
-def run(task_cfg: TaskConfig, cfg: TrainExpertConfig, out: Path, resume: bool = False) -> dict[str, Any]:
+def run(task_cfg: TaskConfig, cfg: TrainExpertConfig, out: Path, resume: bool = False, force: bool = False
+        ) -> dict[str, Any]:
+    """force: replace an --out folder sgf did not write."""
     task = make_task(task_cfg)
     expert = which_expert(cfg, task)
     warm_start_law(cfg, task)
@@ -85,23 +87,21 @@ def run(task_cfg: TaskConfig, cfg: TrainExpertConfig, out: Path, resume: bool = 
                  "warm_start_steps", "warm_start_epochs"):
         if getattr(cfg, name) < 1:
             raise SgfError(f"train_expert.{name}: must be at least 1, got {getattr(cfg, name)}")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise SgfError(f"out: {out} exists and is not a folder")
-    if expert == "scripted":
-        if resume:
-            raise SgfError("resume: a scripted expert has nothing to resume")
-        return _scripted(task, cfg, out)
-    return _train(task, cfg, mappo_config(cfg), out, resume)
+    if expert == "scripted" and resume:
+        raise SgfError("resume: a scripted expert has nothing to resume")
+    with claim(out, force=force) as out:
+        if expert == "scripted":
+            return _scripted(task, cfg, out, force)
+        return _train(task, cfg, mappo_config(cfg), out, resume, force)
 
 
 # -- scripted ------------------------------------------------------------------------------------
 
 
-def _scripted(task: Task, cfg: TrainExpertConfig, out: Path) -> dict[str, Any]:
+def _scripted(task: Task, cfg: TrainExpertConfig, out: Path, force: bool) -> dict[str, Any]:
     typer.echo(f"{task.name} N={task.n_agents}: the expert is the task's scripted rule; evaluating it", err=True)
     metrics = _metrics(task, cfg, None, expert="scripted")
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, force=force) as tmp:
         write_json(tmp / "expert.json", {"kind": SCRIPTED_KIND, "task": {"name": task.name, **task.params()},
                                          "sgf_version": __version__})
         write_json(tmp / "metrics.json", metrics)
@@ -113,7 +113,8 @@ def _scripted(task: Task, cfg: TrainExpertConfig, out: Path) -> dict[str, Any]:
 # -- MAPPO ---------------------------------------------------------------------------------------
 
 
-def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, resume: bool) -> dict[str, Any]:
+def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, resume: bool, force: bool
+           ) -> dict[str, Any]:
     work = partial_dir(out)
     if resume:
         trainer, source, warm = _resume(task, cfg, mcfg, out, work)
@@ -145,7 +146,7 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
         _learning_curve(trainer.history, metrics, work / "learning_curve.png", task)
     finally:
         live.close()
-    replace_dir(work, out)
+    replace_dir(work, out, force=force)
     _echo_summary(task, metrics, out)
     return metrics
 

@@ -168,7 +168,7 @@ def _bad_inputs(tmp_path: Path, src: Path, aug: Path) -> dict[str, tuple[list[st
         "another n": (["--in", str(src), "--task", "pursuit", "--n-agents", "6",
                        "--set", "task.params={max_steps: 80}"],
                       "error: demos: n_agents is 4, expected 6"),
-        "same file": (["--in", str(src), "--out", str(src)], "--out must differ from --in"),
+        "same file": (["--in", str(src), "--out", str(src)], "is, or holds, the input"),
     }
 
 

@@ -16,6 +16,7 @@ from sgf_cli.envs import get_task
 from sgf_cli.errors import SgfError
 from sgf_cli.marl import Mappo
 from stages import train_expert
+from stages.io import MARKER, MARKER_TEXT
 from stages.policies import load_actor, load_policy
 
 
@@ -117,6 +118,7 @@ def test_failed_run_leaves_the_earlier_folder(tmp_path, monkeypatch):
     out = tmp_path / "expert"
     out.mkdir()
     (out / "keep.txt").write_text("earlier")
+    (out / MARKER).write_text(MARKER_TEXT)  # an earlier run's folder, which a successful run would replace
 
     def boom(self, reward_fn=None):
         raise RuntimeError("boom")
@@ -124,7 +126,7 @@ def test_failed_run_leaves_the_earlier_folder(tmp_path, monkeypatch):
     monkeypatch.setattr(Mappo, "train_iteration", boom)
     with pytest.raises(RuntimeError):
         train_expert.run(TASK, COLD, out)
-    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    assert sorted(p.name for p in out.iterdir()) == sorted([MARKER, "keep.txt"])
 
 
 def test_bad_resume_and_expert(tmp_path):
@@ -143,15 +145,17 @@ def test_bad_resume_and_expert(tmp_path):
     assert not out.exists()
     bad = tmp_path / "bad"
     bad.mkdir()
+    (bad / MARKER).write_text(MARKER_TEXT)
     (bad / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(SgfError, match="resume: .*checkpoint.pt is not a readable torch file"):
         train_expert.run(TASK, CFG, bad, resume=True)
-    assert [p.name for p in bad.iterdir()] == ["checkpoint.pt"]
+    assert sorted(p.name for p in bad.iterdir()) == sorted([MARKER, "checkpoint.pt"])
 
 
 def test_resume_refuses_other_settings(straight, tmp_path):
     out = tmp_path / "expert"
     out.mkdir()
+    (out / MARKER).write_text(MARKER_TEXT)
     (out / "checkpoint.pt").write_bytes((straight / "checkpoint.pt").read_bytes())
     with pytest.raises(SgfError, match=r"resume: train_expert.lr is 0.01, the checkpoint's 0.0003"):
         train_expert.run(TASK, dataclasses.replace(CFG, lr=0.01, iterations=6), out, resume=True)

@@ -78,12 +78,13 @@ def _run(cfg: ReportConfig, inputs: list[Path], out: Path, force: bool) -> dict[
         raise SgfError(f"report: no grid or deploy metrics.json under {', '.join(map(str, inputs))}")
     fig = rep.main_figure(runs, paper)
     rows = rep.comparisons(runs, deploys, paper)
+    fam = rep.family(runs, deploys)
     with atomic_dir(out, force=force) as tmp:
         (tmp / "report.md").write_text(rep.report_markdown(runs, deploys, paper))
-        (tmp / "main.md").write_text(rep.main_table(runs, paper))
-        (tmp / "ablation.md").write_text(rep.ablation_table(runs, paper))
-        (tmp / "agents.md").write_text(rep.agents_table(runs, paper))
-        (tmp / "real.md").write_text(rep.real_table(deploys, paper))
+        (tmp / "main.md").write_text(rep.main_table(runs, paper, fam))
+        (tmp / "ablation.md").write_text(rep.ablation_table(runs, paper, fam))
+        (tmp / "agents.md").write_text(rep.agents_table(runs, paper, fam))
+        (tmp / "real.md").write_text(rep.real_table(deploys, paper, fam))
         (tmp / "cells.md").write_text(rep.cells_table(runs, paper))
         fig.savefig(tmp / "main_figure.png", dpi=120)
         _close(fig)
@@ -92,8 +93,10 @@ def _run(cfg: ReportConfig, inputs: list[Path], out: Path, force: bool) -> dict[
     n_cells = len(rep.group(runs, rep.CELL_KEY, "return_mean"))
     held = sum(1 for r in rows if r["holds"])
     tested = sum(1 for r in rows if r["holds"] is not None)
+    leaning = sum(1 for r in rows if r["direction"])
     typer.echo(f"report: {len(runs)} runs in {n_cells} cells, {len(deploys)} deploy runs; the paper's direction "
-               f"holds in {held} of {tested} comparisons -> {out / 'report.md'}")
+               f"holds (p < 0.05, Holm) in {held} of {tested} comparisons, and the means lean its way in {leaning} "
+               f"-> {out / 'report.md'}")
     return summary
 
 

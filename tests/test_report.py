@@ -1,4 +1,5 @@
-"""`sgf report` on a synthetic grid: means, stds, directions and Welch p-values against values computed here."""
+"""`sgf report` on a synthetic grid: means, stds, directions, rank-test p-values and Holm, against values
+computed here."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from sgf_cli.cli import app
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import report as rep
 
-# (task, N, M) -> {(algo, variant): per-seed returns}. Unequal spreads, so Welch's p differs from Student's.
+# (task, N, M) -> {(algo, variant): per-seed returns}, with unequal spreads.
 EFFECT = {"none": 0.0, "normal": 4.0, "sad": 7.0}
 SPREAD = {"none": 1.0, "normal": 3.0, "sad": 0.5}
 SETTINGS = [("rendezvous", 10, 100), ("rendezvous", 10, 300), ("pursuit", 10, 500), ("rendezvous", 5, 300)]
@@ -89,7 +90,7 @@ def test_every_run_counted_once(built):
 
 @pytest.mark.parametrize(("table", "method", "baseline"), [("s_vs_baseline", "sad", "none"),
                                                            ("sad_vs_normal", "sad", "normal")])
-def test_means_stds_directions_and_welch_p(built, table, method, baseline):
+def test_means_stds_directions_and_rank_test(built, table, method, baseline):
     values, _, _, data = built
     checked = 0
     for task, n, m in SETTINGS:
@@ -105,24 +106,40 @@ def test_means_stds_directions_and_welch_p(built, table, method, baseline):
             assert row["baseline_mean"] == pytest.approx(sum(b) / len(b), abs=1e-12)
             sd = math.sqrt(sum((x - sum(b) / len(b)) ** 2 for x in b) / (len(b) - 1)) if len(b) > 1 else None
             assert row["baseline_std"] == (pytest.approx(sd, abs=1e-12) if sd is not None else None)
-            assert row["holds"] is bool(np.mean(a) > np.mean(b))
+            assert row["direction"] is bool(np.mean(a) > np.mean(b))
+            assert row["diff"] == pytest.approx(np.mean(a) - np.mean(b))
             if len(a) > 1 and len(b) > 1:
-                welch = stats.ttest_ind(a, b, equal_var=False).pvalue
-                student = stats.ttest_ind(a, b, equal_var=True).pvalue
-                assert row["p_value"] == pytest.approx(welch, rel=1e-9)
-                assert abs(welch - student) > 1e-6 * welch  # the test tells Welch from Student
+                mw = stats.mannwhitneyu(a, b, alternative="greater").pvalue
+                assert row["p_value"] == pytest.approx(mw, rel=1e-9)
+                lo, hi = row["diff_ci"]
+                assert lo <= row["diff"] <= hi
                 checked += 1
             else:
-                assert row["p_value"] is None
+                assert row["p_value"] is None and row["holds"] is None
     assert checked >= 6
+
+
+def test_holm_over_every_comparison_of_the_report(built):
+    _, _, _, data = built
+    rows = [r for r in data["comparisons"] if r["p_value"] is not None]
+    ps = np.array([r["p_value"] for r in rows])
+    order = np.argsort(ps)
+    adj = np.maximum.accumulate(np.minimum(1, (len(ps) - np.arange(len(ps))) * ps[order]))
+    expect = np.empty_like(adj)
+    expect[order] = adj
+    assert len(rows) >= 8
+    for r, q in zip(rows, expect, strict=True):
+        assert r["p_holm"] == pytest.approx(q)
+        assert r["holds"] is bool(q < 0.05)
+    assert any(r["direction"] and not r["holds"] for r in rows)  # leaning the paper's way is not enough
 
 
 def test_directions_can_fail(built):
     _, _, _, data = built
     row = _row(data, "sad_vs_normal", task="rendezvous", n_agents=10, demos=100, algo="MA-AIRL")
-    assert row["holds"] is False
+    assert row["direction"] is False and row["holds"] is False
     row = _row(data, "s_vs_baseline", task="rendezvous", n_agents=10, demos=300, algo="MA-AIRL")
-    assert row["holds"] is True
+    assert row["direction"] is True
 
 
 def test_paper_values_beside_ours(built):
@@ -138,9 +155,9 @@ def test_paper_values_beside_ours(built):
 def test_real_robot_table_lower_is_better(built):
     _, dist, out, data = built
     row = _row(data, "real", task="rendezvous", n_agents=5, algo="MA-AIRL")
-    assert row["holds"] is True  # S- drove less
+    assert row["direction"] is True  # S- drove less
     assert row["method_mean"] == pytest.approx(np.mean(dist["sad"]))
-    assert row["p_value"] == pytest.approx(stats.ttest_ind(dist["sad"], dist["none"], equal_var=False).pvalue)
+    assert row["p_value"] == pytest.approx(stats.mannwhitneyu(dist["sad"], dist["none"], alternative="less").pvalue)
     assert (row["method_paper"], row["baseline_paper"]) == (580.8, 668.6)
     assert "S-MA-AIRL" in (out / "real.md").read_text()
 
@@ -174,7 +191,9 @@ def test_stat_matches_numpy():
     s = rep.Stat.of(x)
     assert (s.n, s.mean, s.std) == (4, pytest.approx(np.mean(x)), pytest.approx(np.std(x, ddof=1)))
     assert rep.Stat.of([]).n == 0 and rep.fmt_stat(rep.Stat.of([])) == "missing"
-    assert math.isnan(rep.compare([1.0, 1.0], [1.0, 1.0]).p_value)  # no variance: no test
+    assert rep.compare([1.0], [2.0, 3.0]).holds is None  # one run a side: no test
+    assert rep.compare([3.0, 4.0, 5.0, 6.0, 7.0], [1.0, 0.0, -1.0, 2.0, 1.5]).holds is True
+    assert rep.compare([3.0, 4.0], [1.0, 0.0]).holds is False  # every run beats every other, but n = 2: p = 1/6
 
 
 def test_bad_inputs(tmp_path):

@@ -1,8 +1,9 @@
 """The paper's tables and main figure from a grid's metrics, beside the published numbers.
 
 Pure functions over lists of metrics dicts (one per grid cell or deploy run): grouping, mean ± std over
-seeds, Welch's t-test of the paper's claimed direction, Markdown tables and a matplotlib figure. A cell
-that has no runs is shown as missing, never as a zero.
+seeds, a verdict on each of the paper's claimed directions (stats.verdicts: a rank test, Holm-corrected over
+every comparison the report makes, with the effect size and its CI), Markdown tables and a matplotlib
+figure. A cell that has no runs is shown as missing, never as a zero.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from sgf_cli.evaluation.stats import TEST_NAME, Verdict, verdicts
 
 ALGOS = ("ma-gail", "ma-airl")
 TASKS = ("rendezvous", "pursuit", "vicsek")  # the paper's order
@@ -58,29 +61,37 @@ class Stat:
 
 @dataclass(frozen=True)
 class Comparison:
-    """Does `method` beat `baseline` in the paper's direction in our runs, and how sure are we?"""
+    """Does `method` beat `baseline` in the paper's direction in our runs, and is that shown?"""
 
     method: Stat
     baseline: Stat
-    holds: bool | None  # None: one side has no runs
-    p_value: float  # Welch's two-sided t-test; NaN when a side has fewer than two runs or no variance
+    verdict: Verdict  # its p is corrected over the family the comparison was made in
+
+    @property
+    def holds(self) -> bool | None:
+        """Shown at p < 0.05 after Holm's correction; None: a side has too few runs to test."""
+        return None if self.method.n == 0 or self.baseline.n == 0 else self.verdict.holds
+
+    @property
+    def direction(self) -> bool | None:
+        """The means lie in the paper's direction (shown or not)."""
+        return None if math.isnan(self.verdict.diff) else self.verdict.diff > 0
+
+
+# (method values, baseline values, higher is better) of each comparison, keyed by (table, *labels)
+Family = dict[tuple, tuple[Sequence[float], Sequence[float], bool]]
+
+
+def compare_family(family: Family) -> dict[tuple, Comparison]:
+    """Every comparison of a report at once, so that Holm's correction covers all of them."""
+    keys = list(family)
+    vs = verdicts([family[k][:2] for k in keys], [family[k][2] for k in keys])
+    return {k: Comparison(Stat.of(family[k][0]), Stat.of(family[k][1]), v) for k, v in zip(keys, vs, strict=True)}
 
 
 def compare(method: Sequence[float], baseline: Sequence[float], higher_is_better: bool = True) -> Comparison:
-    a, b = Stat.of(method), Stat.of(baseline)
-    if a.n == 0 or b.n == 0:
-        return Comparison(a, b, None, math.nan)
-    holds = a.mean > b.mean if higher_is_better else a.mean < b.mean
-    p = math.nan
-    if a.n > 1 and b.n > 1 and (a.std > 0 or b.std > 0):
-        from scipy import stats  # here: scipy.stats takes a second to import
-
-        p = float(stats.ttest_ind(_clean(method), _clean(baseline), equal_var=False).pvalue)
-    return Comparison(a, b, bool(holds), p)
-
-
-def _clean(values: Sequence[float]) -> np.ndarray:
-    return np.asarray([v for v in values if v is not None and not math.isnan(v)], dtype=float)
+    """One comparison on its own (a family of one)."""
+    return compare_family({(): (method, baseline, higher_is_better)})[()]
 
 
 # --- records ---------------------------------------------------------------------------------------
@@ -169,9 +180,9 @@ def fmt_paper(p: PaperValue | None, digits: int = 1) -> str:
 
 
 def fmt_holds(c: Comparison) -> str:
-    if c.holds is None:
+    if c.method.n == 0 or c.baseline.n == 0:
         return MISSING
-    return "yes" if c.holds else "no"
+    return c.verdict.text(1)
 
 
 def fmt_p(p: float) -> str:
@@ -203,7 +214,7 @@ class Row:
         c = self.comparison
         return [*(str(x) for x in self.labels), *self.extra, fmt_stat(c.baseline, digits),
                 fmt_paper(self.paper_baseline, digits), fmt_stat(c.method, digits),
-                fmt_paper(self.paper_method, digits), fmt_holds(c), fmt_p(c.p_value)]
+                fmt_paper(self.paper_method, digits), fmt_holds(c), fmt_p(c.verdict.p_holm)]
 
 
 def _sorted_keys(keys: Iterable[tuple]) -> list[tuple]:
@@ -217,19 +228,32 @@ def _sorted_keys(keys: Iterable[tuple]) -> list[tuple]:
     return sorted(set(keys), key=rank)
 
 
-def variant_rows(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue], method: str, baseline: str,
-                 value: str = "return_mean", metric: str = "return",
-                 where: Mapping[str, Any] | None = None) -> list[Row]:
-    """One row per (task, N, M, algo) where either variant ran: `method` against `baseline`."""
-    runs = [m for m in runs if all(m.get(k) == v for k, v in (where or {}).items())]
-    g = group(runs, CELL_KEY, value)
+# The report's claims: table name -> (method variant, baseline variant) on the grid's return.
+CLAIMS = {"s_vs_baseline": ("sad", "none"), "sad_vs_normal": ("sad", "normal")}
+
+
+def family(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping[str, Any]]) -> dict[tuple, Comparison]:
+    """Every comparison the report makes, compared together: (table, task, N, M, algo) for the grid's claims,
+    ('real', task, robots, algo) for the robots."""
+    g = group(runs, CELL_KEY, "return_mean")
+    fam: Family = {}
+    for table, (method, baseline) in CLAIMS.items():
+        for t, n, d, a in _sorted_keys((t, n, d, a) for (t, n, d, a, v) in g if v in (method, baseline)):
+            fam[table, t, n, d, a] = (g.get((t, n, d, a, method), []), g.get((t, n, d, a, baseline), []), True)
+    by = group(_deploy_runs(deploys), ("task", "n_agents", "algo", "variant"), "cumulative_distance")
+    for t, n, a in _sorted_keys((t, n, a) for (t, n, a, v) in by if a in ALGOS):
+        fam["real", t, n, a] = (by.get((t, n, a, "sad"), []), by.get((t, n, a, "none"), []), False)
+    return compare_family(fam)
+
+
+def variant_rows(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue], table: str,
+                 fam: Mapping[tuple, Comparison]) -> list[Row]:
+    """One row per (task, N, M, algo) of `runs` where either variant of the table's claim ran."""
+    method, baseline = CLAIMS[table]
+    g = group(runs, CELL_KEY, "return_mean")
     keys = _sorted_keys((t, n, d, a) for (t, n, d, a, v) in g if v in (method, baseline))
-    rows = []
-    for t, n, d, a in keys:
-        c = compare(g.get((t, n, d, a, method), []), g.get((t, n, d, a, baseline), []))
-        rows.append(Row((t, n, d, a.upper()), c, paper_value(paper, t, n, d, a, method, metric),
-                        paper_value(paper, t, n, d, a, baseline, metric)))
-    return rows
+    return [Row((t, n, d, a.upper()), fam[table, t, n, d, a], paper_value(paper, t, n, d, a, method),
+                paper_value(paper, t, n, d, a, baseline)) for t, n, d, a in keys]
 
 
 def _varying(runs: Sequence[Mapping[str, Any]], fixed: tuple[str, str], varying: str) -> list[Mapping[str, Any]]:
@@ -243,26 +267,36 @@ def _varying(runs: Sequence[Mapping[str, Any]], fixed: tuple[str, str], varying:
     return [m for m in runs if m.get(fixed[0]) not in covered or (m.get(fixed[0]), m.get(fixed[1])) in keep]
 
 
-def main_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> str:
+VERDICT_HEAD = "verdict (Δ mean [95% CI])"
+P_HEAD = "p (Holm)"
+
+
+def main_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
+               fam: Mapping[tuple, Comparison] | None = None) -> str:
     """The numbers behind the main figure: S- against its baseline at every (task, N, M, algo) of the
     (task, N) run with several M."""
-    rows = variant_rows(_varying(runs, ("task", "n_agents"), "demos"), paper, "sad", "none")
+    fam = family(runs, ()) if fam is None else fam
+    rows = variant_rows(_varying(runs, ("task", "n_agents"), "demos"), paper, "s_vs_baseline", fam)
     header = ["task", "N", "M", "algo", "baseline (ours)", "baseline (paper)", "S- (ours)", "S- (paper)",
-              "S- beats baseline", "p (Welch)"]
+              f"S- beats baseline: {VERDICT_HEAD}", P_HEAD]
     return markdown_table(header, [r.cells() for r in rows]) if rows else "No grid runs with variants none/sad.\n"
 
 
-def ablation_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> str:
+def ablation_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
+                   fam: Mapping[tuple, Comparison] | None = None) -> str:
     """The SAD ablation: SGDA + SAD against SGDA with a plain discriminator."""
-    rows = variant_rows(runs, paper, "sad", "normal")
+    fam = family(runs, ()) if fam is None else fam
+    rows = variant_rows(runs, paper, "sad_vs_normal", fam)
     header = ["task", "N", "M", "algo", "normal (ours)", "normal (paper)", "SAD (ours)", "SAD (paper)",
-              "SAD beats normal", "p (Welch)"]
+              f"SAD beats normal: {VERDICT_HEAD}", P_HEAD]
     return markdown_table(header, [r.cells() for r in rows]) if rows else "No grid runs with variants normal/sad.\n"
 
 
-def agents_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> str:
+def agents_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
+                 fam: Mapping[tuple, Comparison] | None = None) -> str:
     """The agent-count table: per (task, N, M, algo) the expert, the baseline and the S- method."""
-    rows = variant_rows(_varying(runs, ("task", "demos"), "n_agents"), paper, "sad", "none")
+    fam = family(runs, ()) if fam is None else fam
+    rows = variant_rows(_varying(runs, ("task", "demos"), "n_agents"), paper, "s_vs_baseline", fam)
     order = {t: i for i, t in enumerate(TASKS)}
     rows.sort(key=lambda r: (order.get(r.labels[0], 9), r.labels[0], r.labels[2], r.labels[1],
                              ALGOS.index(r.labels[3].lower())))  # by M, then N: the table's rows
@@ -274,24 +308,28 @@ def agents_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue])
         ex_paper = paper_value(paper, t, n, d, "expert", "expert")
         out.append([*r.cells()[:4], fmt_stat(ex), fmt_paper(ex_paper), *r.cells()[4:]])
     header = ["task", "N", "M", "algo", "expert (ours)", "expert (paper)", "baseline (ours)", "baseline (paper)",
-              "S- (ours)", "S- (paper)", "S- beats baseline", "p (Welch)"]
+              "S- (ours)", "S- (paper)", f"S- beats baseline: {VERDICT_HEAD}", P_HEAD]
     return markdown_table(header, out) if out else "No grid runs with variants none/sad.\n"
 
 
-def real_rows(deploys: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> list[Row]:
+def _deploy_runs(deploys: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    return [{**m, "n_agents": _team_size(m)} for m in deploys]
+
+
+def real_rows(deploys: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
+              fam: Mapping[tuple, Comparison] | None = None) -> list[Row]:
     """Per (task, robots, algo) with deploy runs: the S- policy's cumulative distance against the baseline's."""
-    runs = [{**m, "n_agents": _team_size(m)} for m in deploys]
-    by = group(runs, ("task", "n_agents", "algo", "variant"), "cumulative_distance")
-    keys = _sorted_keys((t, n, a) for (t, n, a, v) in by if a in ALGOS)
-    return [Row((t, n, a.upper()), compare(by.get((t, n, a, "sad"), []), by.get((t, n, a, "none"), []), False),
-                paper_value(paper, t, n, None, a, "sad", "cumulative_distance"),
-                paper_value(paper, t, n, None, a, "none", "cumulative_distance")) for t, n, a in keys]
+    fam = family((), deploys) if fam is None else fam
+    return [Row((t, n, a.upper()), c, paper_value(paper, t, n, None, a, "sad", "cumulative_distance"),
+                paper_value(paper, t, n, None, a, "none", "cumulative_distance"))
+            for (table, t, n, a), c in ((k, c) for k, c in fam.items() if k[0] == "real")]
 
 
-def real_table(deploys: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) -> str:
+def real_table(deploys: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
+               fam: Mapping[tuple, Comparison] | None = None) -> str:
     """The real-robot table: cumulative distance (lower is better) of every deployed policy, then for each
-    (task, robots, algo) whether the S- policy's is lower than the baseline's (Welch)."""
-    runs = [{**m, "n_agents": _team_size(m)} for m in deploys]
+    (task, robots, algo) whether the S- policy's is lower than the baseline's."""
+    runs = _deploy_runs(deploys)
     dist = group(runs, ("task", "n_agents", "policy", "algo", "variant"), "cumulative_distance")
     lines = []
     for t, n, pol, a, v in _sorted_keys(dist):
@@ -303,10 +341,10 @@ def real_table(deploys: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]
         return "No deploy runs.\n"
     text = markdown_table(["task", "robots", "policy", "method", "cumulative distance (ours)",
                            "cumulative distance (paper)"], lines)
-    pairs = [r.cells() for r in real_rows(deploys, paper)]
+    pairs = [r.cells() for r in real_rows(deploys, paper, fam)]
     if pairs:
         text += "\n" + markdown_table(["task", "robots", "algo", "baseline (ours)", "baseline (paper)", "S- (ours)",
-                                       "S- (paper)", "S- lower", "p (Welch)"], pairs)
+                                       "S- (paper)", f"S- lower: {VERDICT_HEAD}", P_HEAD], pairs)
     return text
 
 
@@ -388,20 +426,24 @@ def report_markdown(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping
                     paper: Sequence[PaperValue], figure_name: str | None = "main_figure.png") -> str:
     """The paper's results side by side with ours, as one Markdown document."""
     seeds = sorted({m["seed"] for m in runs})
+    fam = family(runs, deploys)
+    tested = sum(1 for c in fam.values() if c.holds is not None)
     parts = [
         "# Results against the paper\n",
         f"{len(runs)} grid runs ({len(group(runs, CELL_KEY, 'return_mean'))} cells, seeds {seeds}), "
         f"{len(deploys)} deploy runs. Ours: mean ± sample std over seeds (n = runs); the paper: mean ± std "
-        "over 5 seeds. 'missing': no run of that cell; p: Welch's two-sided t-test of the two sides.\n",
+        "over 5 seeds. 'missing': no run of that cell. A claimed direction 'holds' only at p < 0.05 by the "
+        f"{TEST_NAME} over all {tested} comparisons of this report; otherwise it is 'not shown', beside the "
+        "difference of the means (method − baseline, improvement positive) and its 95% bootstrap CI.\n",
         "## Return against the number of demonstrations (main figure)\n",
         *([f"![main figure]({figure_name})\n"] if figure_name else []),
-        main_table(runs, paper),
+        main_table(runs, paper, fam),
         "\n## SAD ablation (SGDA + SAD against SGDA with a plain discriminator)\n",
-        ablation_table(runs, paper),
+        ablation_table(runs, paper, fam),
         "\n## Number of agents\n",
-        agents_table(runs, paper),
+        agents_table(runs, paper, fam),
         "\n## Real robots (cumulative distance, lower is better)\n",
-        real_table(deploys, paper),
+        real_table(deploys, paper, fam),
         "\n## Every cell\n",
         cells_table(runs, paper),
     ]
@@ -412,12 +454,15 @@ def comparisons(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping[str
                 paper: Sequence[PaperValue]) -> list[dict[str, Any]]:
     """The tables' comparisons as data (report.json): one dict per row."""
     out = []
+    fam = family(runs, deploys)
 
     def add(table: str, rows: Sequence[Row], names: Sequence[str]) -> None:
         for r in rows:
             c = r.comparison
+            v = c.verdict
             d = dict(zip(names, r.labels, strict=True))
-            d.update(table=table, holds=c.holds, p_value=None if math.isnan(c.p_value) else c.p_value)
+            d.update(table=table, holds=c.holds, direction=c.direction, p_value=_num(v.p), p_holm=_num(v.p_holm),
+                     diff=_num(v.diff), diff_ci=[_num(v.ci[0]), _num(v.ci[1])], test=TEST_NAME)
             for side, s, p in (("method", c.method, r.paper_method), ("baseline", c.baseline, r.paper_baseline)):
                 d[f"{side}_n"] = s.n
                 d[f"{side}_mean"] = None if s.n == 0 else s.mean
@@ -426,7 +471,11 @@ def comparisons(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping[str
             out.append(d)
 
     names = ("task", "n_agents", "demos", "algo")
-    add("s_vs_baseline", variant_rows(runs, paper, "sad", "none"), names)
-    add("sad_vs_normal", variant_rows(runs, paper, "sad", "normal"), names)
-    add("real", real_rows(deploys, paper), ("task", "n_agents", "algo"))
+    add("s_vs_baseline", variant_rows(runs, paper, "s_vs_baseline", fam), names)
+    add("sad_vs_normal", variant_rows(runs, paper, "sad_vs_normal", fam), names)
+    add("real", real_rows(deploys, paper, fam), ("task", "n_agents", "algo"))
     return out
+
+
+def _num(x: float) -> float | None:
+    return None if math.isnan(x) else x

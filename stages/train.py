@@ -17,7 +17,6 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import torch
 import typer
 from tqdm import tqdm
 
@@ -29,7 +28,7 @@ from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_payload
 from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
 from sgf_cli.marl.mappo import MappoConfig
-from sgf_cli.marl.policy import read_torch_file, save_policy
+from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from stages.io import atomic_file, claim, partial_dir, replace_dir, write_json
 from stages.tracking import Tracker, plot_curves
 
@@ -139,7 +138,7 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
                             acc_g=f"{stats['disc_acc_generated']:.2f}")
             if trainer.round % cfg.checkpoint_every == 0 or trainer.round == cfg.iterations:
                 with atomic_file(ckpt) as tmp:
-                    torch.save({"identity": identity, "trainer": trainer.state_dict()}, tmp)
+                    write_torch_file({"identity": identity, "trainer": trainer.state_dict()}, tmp)
     finally:
         bar.close()
         tracker.close()
@@ -158,7 +157,7 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
                "disc_acc_generated": hist[-1]["disc_acc_generated"] if hist else math.nan}
     meta = {"sgf_version": __version__, "stage": "train", **identity, "demos_sha256": demos_info["sha256"]}
     save_policy(work / "policy.pt", trainer.mappo.actor, task, meta)
-    torch.save(disc_payload(trainer.disc), work / "disc.pt")
+    write_torch_file(disc_payload(trainer.disc), work / "disc.pt")
     expert_spec = demos_info["producer"].get("expert", "scripted")
     (work / "train.json").write_text(json.dumps({**identity, "config": asdict(cfg), "task_params": {
         "name": task.name, **task.params()}, "demos_file": demos_info, "expert": expert_spec,

@@ -32,7 +32,7 @@ from sgf_cli.envs import Task
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation.rollout import Policy, random_policy, rollout, scripted_policy
 from sgf_cli.marl import Mappo, MappoConfig
-from sgf_cli.marl.policy import read_torch_file, save_policy
+from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from sgf_cli.marl.pretrain import ImitationConfig, imitate
 from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_json
 from stages.policies import SCRIPTED_KIND
@@ -226,7 +226,7 @@ def _save_checkpoint(trainer: Mappo, cfg: TrainExpertConfig, work: Path, warm: d
     """checkpoint.pt: {"format", "task", "train_expert": the config, "warm_start": its fit,
     "trainer": Mappo.state_dict()}."""
     with atomic_file(work / "checkpoint.pt") as tmp:
-        torch.save({"format": CHECKPOINT_FORMAT, "task": {"name": trainer.task.name, **trainer.task.params()},
+        write_torch_file({"format": CHECKPOINT_FORMAT, "task": {"name": trainer.task.name, **trainer.task.params()},
                     "train_expert": dataclasses.asdict(cfg), "warm_start": dict(warm),
                     "trainer": trainer.state_dict()}, tmp)
 

@@ -97,3 +97,21 @@ def test_rollout_is_reproducible(task_name):
     a, b, c = run(0, 1), run(0, 1), run(1, 1)
     assert torch.equal(a.returns, b.returns) and torch.equal(a.lengths, b.lengths)
     assert not torch.equal(a.returns, c.returns)
+
+
+def test_same_seed_same_artefact_bytes(tmp_path):
+    """The policy.pt of two identical runs is byte-identical (its sha256 is what later stages record), though
+    each was written under a random temporary name (torch names the zip's root after the file)."""
+    import hashlib
+
+    from sgf_cli.config import TaskConfig, TrainExpertConfig
+    from stages import train_expert
+
+    task = TaskConfig(name="rendezvous", n_agents=3, params={"max_steps": 12})
+    cfg = TrainExpertConfig(iterations=2, num_envs=4, rollout_steps=8, epochs=1, minibatches=1, hidden=16,
+                            critic_hidden=16, eval_episodes=2, critic_warmup=1, warm_start="none")
+    digests = []
+    for run in ("one", "two"):
+        train_expert.run(task, cfg, tmp_path / run)
+        digests.append(hashlib.sha256((tmp_path / run / "policy.pt").read_bytes()).hexdigest())
+    assert digests[0] == digests[1]

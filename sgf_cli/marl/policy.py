@@ -12,6 +12,7 @@ policy.pt is `torch.save` of a dict of plain types and tensors (loadable with we
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -100,9 +101,17 @@ def policy_payload(actor: GaussianActor, task: Any, meta: dict | None = None) ->
     }
 
 
+def write_torch_file(obj: Any, path: str | Path) -> None:
+    """torch.save, byte-reproducible: saved to a file, torch names the archive's root after the file, and an
+    atomic write's temporary name is random, so the same weights got another sha256 every run."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    Path(path).write_bytes(buf.getvalue())
+
+
 def save_policy(path: str | Path, actor: GaussianActor, task: Any, meta: dict | None = None) -> None:
     """Write policy.pt at `path` (the caller makes it atomic: pass a temporary name)."""
-    torch.save(policy_payload(actor, task, meta), Path(path))
+    write_torch_file(policy_payload(actor, task, meta), path)
 
 
 def actor_from_payload(payload: dict, source: str = "policy") -> GaussianActor:

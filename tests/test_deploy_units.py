@@ -280,3 +280,12 @@ def test_fault_syntax():
     for bad in ("melt:limo1", "freeze", "nan:limo1@x"):
         with pytest.raises(ValueError, match="fault"):
             parse_fault(bad)
+
+
+@pytest.mark.parametrize(("url", "local"), [
+    ("ws://127.0.0.1:9090", True), ("ws://127.9.9.9:1", True), ("ws://[::1]:9090", True), ("ws://localhost:1", True),
+    ("ws://127.attacker.example:9090", False), ("ws://127.0.0.1.attacker.example:9090", False),
+    ("ws://10.0.0.2:9090", False), ("ws://[::ffff:10.0.0.2]:1", False), ("not a url", False), ("ws://:9090", False),
+])
+def test_is_loopback_parses_and_resolves_the_host(url, local):
+    assert is_loopback(url) is local

@@ -91,7 +91,22 @@ def parse_twist(msg: dict) -> tuple[float, float, float]:
 
 def is_loopback(url: str) -> bool:
     """Whether a ws:// URL points at this machine (where non-zero commands need no --arm)."""
+    import ipaddress
+    import socket
     from urllib.parse import urlparse
 
-    host = (urlparse(url).hostname or "").lower()
-    return host in ("localhost", "::1") or host.startswith("127.")
+    try:
+        host = (urlparse(url).hostname or "").lower()
+    except ValueError:
+        return False
+    if not host:
+        return False
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a name: loopback only if every address it resolves to is (127.evil.example is not)
+        pass
+    try:
+        addrs = {info[4][0] for info in socket.getaddrinfo(host, None)}
+    except (OSError, UnicodeError):
+        return False
+    return bool(addrs) and all(ipaddress.ip_address(a.split("%")[0]).is_loopback for a in addrs)

@@ -67,7 +67,8 @@ train:
   sad: true                           # symmetry-aware discriminator loss L + L_S
   n_demos: 100                        # M: joint transitions (or episodes, see demo_unit) taken from the file's start
   demo_unit: transitions              # transitions | episodes
-  iterations: 100                     # adversarial rounds (one rollout, disc_steps discriminator steps, one MAPPO update)
+  iterations: 150                     # adversarial rounds (one rollout, disc_steps discriminator steps, one MAPPO update);
+                                      # rendezvous N = 10 with the state input is still improving at 60-100
   num_envs: 32
   rollout_steps: 100
   epochs: 5
@@ -80,7 +81,8 @@ train:
   disc_lr: 0.001
   disc_hidden: 64
   shared_disc: false                  # one discriminator network for all agents instead of D_1..D_N
-  disc_input: obs                     # obs: agent i's (o, a, o') | state: the global state
+  disc_input: state                   # state: the paper's D_i(s, a_i, s') on the global state | obs: agent i's
+                                      # (o, a, o'), from which rendezvous is learnt with 10 transitions
   gail_reward: logit                  # logit: log D - log(1-D) | neg_log: -log(1-D)
   state_only: false                   # AIRL: reward g(o) instead of g(o, a)
   checkpoint_every: 10
@@ -144,6 +146,23 @@ paper:
   rendezvous_count_demos: [300]
   pursuit_count_demos: [1000]
   vicsek_count_demos: [300]
+
+# The sample-efficiency study (outputs under study.root; `sgf sweep --study` runs it, `sgf study` reports it):
+# per task, the normalised score against M of every method, demos-to-90% and the symmetry multiplier. Every
+# combination of the lists is a cell; its teams and cells take the params above plus `sets`. The claims are
+# tested (rank test, Holm) only at the M in `confirm`, chosen beforehand on validation seeds in another root:
+# sgf sweep --study --set study.root=docs/results/study-pilot --set 'study.seeds=[100,101]' --set evaluate.seed=777
+study:
+  extent: []                          # [full] adds the study's cells to sgf sweep (what --study does)
+  root: docs/results/study            # cells' metrics.json are committed there (models and demos are not)
+  tasks: [rendezvous]
+  agents: [10]
+  demos: [10, 30, 100, 300, 1000]     # M on a log grid (pursuit: --set 'study.demos=[100,300,1000,2000]')
+  algos: [ma-airl]
+  variants: [none, normal, sad]
+  seeds: [0, 1, 2, 3, 4]
+  confirm: [100]                      # where the pilot (seeds 100, 101, eval seed 777) found the methods apart
+  sets: [train_expert.expert=scripted]  # the PD law is the rendezvous expert (MAPPO's equals it: -25.71 vs -25.70)
 
 # sgf report: the paper's tables and main figure from the grid's metrics.
 report:

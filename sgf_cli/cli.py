@@ -497,6 +497,8 @@ def sweep(
     threads: Annotated[int | None, typer.Option(help="torch threads per job (sweep.threads).")] = None,
     paper: Annotated[bool, typer.Option(
         "--paper", help="Add the paper's full grid (sets paper.extent to \\[full]).")] = False,
+    study: Annotated[bool, typer.Option(
+        "--study", help="Run only the sample-efficiency study's cells (the study section, under study.root).")] = False,
     match: Annotated[str | None, typer.Option(help="Only cells whose id contains this text, e.g. 'ma-airl-sad'.")] = (
         None),
     force: Annotated[bool, typer.Option("--force", help="Redo complete cells too.")] = False,
@@ -513,8 +515,14 @@ def sweep(
     p = _params(params)
     sets = [*(set_ or []), *(["paper.extent=[full]"] if paper else [])]
     cfg = load(SweepConfig, "sweep", p, sets, backend=backend, address=address, jobs=jobs, threads=threads)
+    cells = None
+    if study:
+        from sgf_cli.config import StudyConfig
+        from stages.cell import study_cells
+
+        cells = study_cells(load(StudyConfig, "study", p, sets, extent=["full"]))
     result = stage.run(p, sets, cfg, match=(lambda i: match in i) if match else None, force=force,
-                       dry_run=dry_run)
+                       dry_run=dry_run, cells=cells)
     if result.failed:
         raise typer.Exit(1)
 
@@ -533,13 +541,35 @@ def report(
 ) -> None:
     """The paper's results from the grid's metrics: return against demos (main figure, PNG), the SAD
     ablation, the agent-count and real-robot tables, as Markdown. Each cell: our mean ± std over seeds, the
-    paper's value, whether the paper's direction holds, Welch's p. Missing cells show as missing."""
+    paper's value, and whether the paper's direction holds: only at p < 0.05 by a one-sided Mann-Whitney test,
+    Holm-corrected over all the report's comparisons, else 'not shown' with the effect and its 95% CI."""
     from sgf_cli.config import ReportConfig, load
     from stages import report as stage
 
     p = _params(params)
     cfg = load(ReportConfig, "report", p, set_, paper=paper_csv)
-    stage.run(cfg, inputs or stage.default_inputs(), out)
+    stage.run(cfg, inputs or stage.default_inputs(), out, force=force)
+
+
+@app.command()
+def study(
+    inputs: Annotated[list[Path] | None, typer.Argument(
+        help="Folders (searched for metrics.json) of the study's cells; default: study.root.")] = None,
+    out: Annotated[Path, typer.Option(help="Folder for README.md, a page and a figure per task, "
+                                      "study.json.")] = Path("docs/results/sample-efficiency"),
+    force: ForceOpt = False,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """The sample-efficiency study's report: per task the normalised score against M (IQM and 95% CI over
+    seeds, log axis), demos to 90% of the expert, the symmetry multiplier, the reward recovery, and the
+    claims tested at the confirmatory M (one-sided Mann-Whitney, Holm). Run the cells with `sgf sweep
+    --study`."""
+    from sgf_cli.config import StudyConfig, load
+    from stages import study as stage
+
+    cfg = load(StudyConfig, "study", _params(params), set_)
+    stage.run(cfg, inputs or [Path(cfg.root)], out, force=force)
 
 
 def main() -> None:

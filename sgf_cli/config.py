@@ -83,7 +83,7 @@ class TrainConfig:
     sad: bool = True  # symmetry-aware discriminator loss L + L_S
     n_demos: int = 100  # M: joint transitions (or episodes, see demo_unit) taken from the file's start
     demo_unit: str = "transitions"  # transitions | episodes
-    iterations: int = 100  # adversarial rounds (one rollout, disc_steps discriminator steps, one MAPPO update)
+    iterations: int = 150  # adversarial rounds (one rollout, disc_steps discriminator steps, one MAPPO update)
     num_envs: int = 32
     rollout_steps: int = 100
     epochs: int = 5
@@ -96,7 +96,7 @@ class TrainConfig:
     disc_lr: float = 1e-3
     disc_hidden: int = 64
     shared_disc: bool = False  # one discriminator network for all agents instead of D_1..D_N
-    disc_input: str = "obs"  # obs: agent i's (o, a, o') | state: the global state
+    disc_input: str = "state"  # state: the paper's D_i(s, a_i, s') on the global state | obs: agent i's (o, a, o')
     gail_reward: str = "logit"  # logit: log D - log(1-D) | neg_log: -log(1-D)
     state_only: bool = False  # AIRL: reward g(o) instead of g(o, a)
     checkpoint_every: int = 10
@@ -146,6 +146,8 @@ def _grid_lists(section: str, cfg: Any) -> None:
                "main_variants": VARIANTS, "count_variants": VARIANTS}
     for f in dataclasses.fields(cfg):
         values = getattr(cfg, f.name)
+        if isinstance(values, str) or f.name == "sets":  # a path, or --set overrides (checked when applied)
+            continue
         if f.name in allowed:
             bad = [v for v in values if v not in allowed[f.name]]
             if bad:
@@ -205,6 +207,31 @@ class PaperConfig:
 
 
 @dataclass(frozen=True)
+class StudyConfig:
+    """The sample-efficiency study under its own root (`sgf sweep --study` runs it, `sgf study` reports it):
+    every combination of these lists is a cell, its teams and cells built with the params plus `sets`. Off
+    while extent is []. The claims are tested only at the M of `confirm`, chosen beforehand on validation
+    seeds (another root, other seeds and evaluate.seed), so the report's family of tests stays small."""
+
+    extent: list[str] = field(default_factory=list)
+    root: str = "docs/results/study"
+    tasks: list[str] = field(default_factory=lambda: ["rendezvous"])
+    agents: list[int] = field(default_factory=lambda: [10])
+    demos: list[int] = field(default_factory=lambda: [10, 30, 100, 300, 1000])
+    algos: list[str] = field(default_factory=lambda: ["ma-airl"])
+    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
+    confirm: list[int] = field(default_factory=lambda: [100])
+    sets: list[str] = field(default_factory=lambda: ["train_expert.expert=scripted"])
+
+    def __post_init__(self) -> None:
+        _grid_lists("study", self)
+        if not self.root:
+            raise SgfError("study.root: must name a folder")
+        parse_sets(self.sets)
+
+
+@dataclass(frozen=True)
 class ReportConfig:
     paper: str = ""  # the published numbers (CSV); empty: the copy packaged with sgf
 
@@ -238,6 +265,7 @@ SECTIONS: dict[str, type] = {
     "deploy": DeployConfig,
     "grid": GridConfig,
     "paper": PaperConfig,
+    "study": StudyConfig,
     "report": ReportConfig,
     "sweep": SweepConfig,
 }

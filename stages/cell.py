@@ -34,6 +34,7 @@ from sgf_cli.config import (
     EvaluateConfig,
     GridConfig,
     PaperConfig,
+    StudyConfig,
     TaskConfig,
     TrainConfig,
     TrainExpertConfig,
@@ -57,6 +58,7 @@ class Team:
     root: str
     task: str
     n_agents: int
+    sets: tuple[str, ...] = ()  # overrides of its grid (the study's), applied before the command line's
 
     @property
     def name(self) -> str:
@@ -91,6 +93,7 @@ class Cell:
     algo: str
     variant: str
     seed: int
+    sets: tuple[str, ...] = ()  # as Team.sets
 
     @property
     def id(self) -> str:
@@ -98,7 +101,7 @@ class Cell:
 
     @property
     def team(self) -> Team:
-        return Team(self.root, self.task, self.n_agents)
+        return Team(self.root, self.task, self.n_agents, self.sets)
 
     @property
     def dir(self) -> Path:
@@ -129,8 +132,8 @@ class Cell:
 # --- the grid, as dvc.yaml's matrix stages expand it -----------------------------------------------
 
 
-def _product(root: str, tasks, agents, demos, algos, variants, seeds) -> list[Cell]:
-    return [Cell(root, t, n, m, a, v, s) for t in tasks for a in algos for v in variants for m in demos
+def _product(root: str, tasks, agents, demos, algos, variants, seeds, sets: tuple[str, ...] = ()) -> list[Cell]:
+    return [Cell(root, t, n, m, a, v, s, sets) for t in tasks for a in algos for v in variants for m in demos
             for n in agents for s in seeds]
 
 
@@ -153,6 +156,20 @@ def paper_cells(paper: PaperConfig, root: str = PAPER_ROOT) -> list[Cell]:
     return cells
 
 
+def study_cells(study: StudyConfig) -> list[Cell]:
+    """The sample-efficiency study's cells under study.root, present only while study.extent is [full]."""
+    if not study.extent:
+        return []
+    return _product(study.root, study.tasks, study.agents, study.demos, study.algos, study.variants, study.seeds,
+                    tuple(study.sets))
+
+
+def study_teams(study: StudyConfig) -> list[Team]:
+    if not study.extent:
+        return []
+    return [Team(study.root, t, n, tuple(study.sets)) for t in study.tasks for n in study.agents]
+
+
 def grid_teams(grid: GridConfig, root: str = GRID_ROOT) -> list[Team]:
     """dvc.yaml stages grid_expert/grid_collect/grid_augment: every task x agents of the grid."""
     return [Team(root, t, n) for t in grid.tasks for n in grid.agents]
@@ -163,10 +180,13 @@ def paper_teams(paper: PaperConfig, root: str = PAPER_ROOT) -> list[Team]:
 
 
 def expand(params_file: str | Path | None, sets: list[str] | None = None) -> tuple[list[Team], list[Cell]]:
-    """Every team and cell the params ask for (the small grid, plus the paper's when switched on)."""
+    """Every team and cell the params ask for (the small grid, plus the paper's and the study's when switched
+    on)."""
     grid = load(GridConfig, "grid", params_file, sets)
     paper = load(PaperConfig, "paper", params_file, sets)
-    return grid_teams(grid) + paper_teams(paper), grid_cells(grid) + paper_cells(paper)
+    study = load(StudyConfig, "study", params_file, sets)
+    return (grid_teams(grid) + paper_teams(paper) + study_teams(study),
+            grid_cells(grid) + paper_cells(paper) + study_cells(study))
 
 
 # --- resolved configs: what a worker needs, without the params file -------------------------------
@@ -209,6 +229,7 @@ def _task_cfg(params_file, sets, task: str, n: int) -> TaskConfig:
 
 def team_job(team: Team, params_file: str | Path | None, sets: list[str] | None = None) -> TeamJob:
     """The configs `sgf train-expert/collect/augment --task T --n-agents N` get from the same params."""
+    sets = [*team.sets, *(sets or [])]
     return TeamJob(
         team=team,
         task=_task_cfg(params_file, sets, team.task, team.n_agents),
@@ -221,13 +242,15 @@ def team_job(team: Team, params_file: str | Path | None, sets: list[str] | None 
 def cell_job(cell: Cell, params_file: str | Path | None, sets: list[str] | None = None) -> CellJob:
     """The train and evaluate configs of a cell: the train section with the cell's algo, variant, M, seed."""
     sgda, sad = VARIANT_FLAGS[cell.variant]
+    team_hash = team_job(cell.team, params_file, sets).hash
+    sets = [*cell.sets, *(sets or [])]
     return CellJob(
         cell=cell,
         task=_task_cfg(params_file, sets, cell.task, cell.n_agents),
         train=load(TrainConfig, "train", params_file, sets, algo=cell.algo, sgda=sgda, sad=sad,
                    n_demos=cell.demos, seed=cell.seed),
         evaluate=load(EvaluateConfig, "evaluate", params_file, sets),
-        team_hash=team_job(cell.team, params_file, sets).hash,
+        team_hash=team_hash,
     )
 
 

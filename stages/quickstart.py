@@ -37,7 +37,8 @@ QUICK: dict[str, dict] = {
     "train_expert": {"iterations": 50, "eval_episodes": 50, "hidden": 64, "layers": 2, "warm_start_rounds": 4,
                      "warm_start_samples": 20000},
     "collect": {"episodes": 20},
-    "train": {"algo": "ma-airl", "n_demos": 100, "iterations": 30},
+    # 30 rounds: the observation input learns rendezvous in that; the paper's state input needs ~150.
+    "train": {"algo": "ma-airl", "n_demos": 100, "iterations": 30, "disc_input": "obs"},
     "evaluate": {"episodes": 50},
     "deploy": {"backend": "rosbridge", "duration": 20.0},
     "grid": {"tasks": ["rendezvous"], "agents": [5], "demos": [100], "algos": ["ma-airl"],

@@ -155,7 +155,8 @@ def test_nan_in_a_loss_stops_the_run_and_keeps_an_earlier_output(demos, tmp_path
 @pytest.mark.parametrize("algo", ["ma-gail", "ma-airl"])
 def test_both_methods_beat_a_random_policy(algo, tmp_path_factory):
     """Tiny rendezvous (N = 3, T = 50), S- variant, fixed seed: the learned policy closes a clear part of
-    the gap between random (about -42 here) and the scripted expert (about -23)."""
+    the gap between random (about -42 here) and the scripted expert (about -23). The observation input
+    learns in 30 rounds; the default state input needs ~150, too many for a unit test."""
     from sgf_cli.config import AugmentConfig, CollectConfig
     from sgf_cli.envs import get_task
     from sgf_cli.evaluation.rollout import random_policy, rollout, scripted_policy
@@ -166,7 +167,8 @@ def test_both_methods_beat_a_random_policy(algo, tmp_path_factory):
     task_cfg = TaskConfig(name="rendezvous", n_agents=3, params={"max_steps": 50})
     collect.run(task_cfg, CollectConfig(expert="scripted", episodes=20, seed=1), d / "d.parquet")
     augment.run(AugmentConfig(), d / "d.parquet", d / "a.parquet", None)
-    cfg = TrainConfig(algo=algo, n_demos=200, iterations=30, num_envs=16, rollout_steps=50, checkpoint_every=100)
+    cfg = TrainConfig(algo=algo, n_demos=200, iterations=30, num_envs=16, rollout_steps=50, checkpoint_every=100,
+                      disc_input="obs")
     train.run(task_cfg, cfg, d / "a.parquet", d / "m")
     task = get_task("rendezvous", n_agents=3, max_steps=50)
     actor, _, _ = load_policy_file(d / "m" / "policy.pt")

@@ -1,0 +1,218 @@
+"""The sample-efficiency study: per task, the normalised score against the number of demonstrations M.
+
+Pure functions over the cells' metrics dicts. Per method and M: the interquartile mean (IQM) over seeds with
+a 95% bootstrap CI, the reward-recovery correlation and the cost. Per method: the demos it needs to reach
+0.9 of the expert ("demos to 90%"), and the symmetry multiplier, the baseline's demos-to-90% over the
+S- method's. The claims (S- beats its baseline, SGDA alone beats it, SAD beats SGDA alone) are tested only
+at the study's confirmatory M, with the report module's rank test and Holm's correction over all of them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sgf_cli.evaluation.report import ALGOS, VARIANTS, Comparison, Family, compare_family, method_label
+from sgf_cli.evaluation.stats import TEST_NAME, iqm, iqm_ci
+
+THRESHOLD = 0.9  # of the expert's normalised score (1.0)
+# (method variant, baseline variant, what the claim says)
+CLAIMS = (("sad", "none", "S- beats its baseline"), ("normal", "none", "SGDA alone beats the baseline"),
+          ("sad", "normal", "SAD beats SGDA alone"))
+COLORS = {("ma-airl", "none"): "tab:gray", ("ma-airl", "normal"): "tab:orange", ("ma-airl", "sad"): "tab:red",
+          ("ma-gail", "none"): "tab:cyan", ("ma-gail", "normal"): "tab:green", ("ma-gail", "sad"): "tab:blue"}
+
+
+@dataclass(frozen=True)
+class Point:
+    """One method at one M, over its seeds."""
+
+    demos: int
+    scores: tuple[float, ...]
+    iqm: float
+    ci: tuple[float, float]
+    returns: tuple[float, ...]
+    rho: float  # IQM of the learned reward's Pearson correlation with the true one on expert transitions
+    train_s: float  # mean wall seconds of a cell's training
+
+
+Method = tuple[str, str]  # (algo, variant)
+
+
+def _vals(runs: Sequence[Mapping[str, Any]], key: str) -> tuple[float, ...]:
+    out = []
+    for m in runs:
+        v = m.get(key)
+        if isinstance(v, (int, float)) and math.isfinite(v):
+            out.append(float(v))
+    return tuple(out)
+
+
+def curves(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int) -> dict[Method, list[Point]]:
+    """{(algo, variant): points sorted by M} of one task and N."""
+    by: dict[tuple[str, str, int], list[Mapping[str, Any]]] = {}
+    for m in runs:
+        if m.get("task") == task and m.get("n_agents") == n_agents:
+            by.setdefault((m["algo"], m["variant"], int(m["demos"])), []).append(m)
+    out: dict[Method, list[Point]] = {}
+    for (a, v, d), rs in sorted(by.items()):
+        scores = _vals(rs, "normalized_score")
+        train = [m.get("cell", {}).get("train_s") for m in rs]
+        train = [t for t in train if isinstance(t, (int, float))]
+        out.setdefault((a, v), []).append(Point(d, scores, iqm(scores), iqm_ci(scores), _vals(rs, "return_mean"),
+                                                iqm(_vals(rs, "reward_pearson_expert")),
+                                                float(np.mean(train)) if train else math.nan))
+    return dict(sorted(out.items(), key=lambda kv: (ALGOS.index(kv[0][0]), VARIANTS.index(kv[0][1]))))
+
+
+def demos_to(points: Sequence[Point], threshold: float = THRESHOLD) -> int | None:
+    """The smallest M from which on the IQM stays at or above the threshold; None if it never gets there."""
+    reached = None
+    for p in sorted(points, key=lambda p: p.demos, reverse=True):
+        if p.iqm >= threshold:
+            reached = p.demos
+        else:
+            break
+    return reached
+
+
+@dataclass(frozen=True)
+class Multiplier:
+    """The baseline's demos-to-90% over the S- method's; a lower bound when the baseline never gets there."""
+
+    value: float  # NaN: the S- method does not get there either
+    lower_bound: bool
+
+    def text(self) -> str:
+        if math.isnan(self.value):
+            return "— (neither reaches 0.9)"
+        return f"≥ {self.value:g}" if self.lower_bound else f"{self.value:g}"
+
+
+def multiplier(baseline: Sequence[Point], method: Sequence[Point]) -> Multiplier:
+    b, s = demos_to(baseline), demos_to(method)
+    if s is None:
+        return Multiplier(math.nan, False)
+    if b is None:  # the baseline misses at every M tried: it needs more than the largest
+        return Multiplier(max(p.demos for p in baseline) / s if baseline else math.nan, True)
+    return Multiplier(b / s, False)
+
+
+def family(runs: Sequence[Mapping[str, Any]], confirm: Sequence[int]) -> dict[tuple, Comparison]:
+    """The study's tests on the normalised score: every claim at every (task, N, confirmatory M, algo) that
+    has both sides, Holm-corrected together. Keyed (task, N, M, algo, method, baseline)."""
+    g: dict[tuple, list[float]] = {}
+    for m in runs:
+        v = m.get("normalized_score")
+        if int(m.get("demos", -1)) in confirm and isinstance(v, (int, float)) and math.isfinite(v):
+            g.setdefault((m["task"], m["n_agents"], int(m["demos"]), m["algo"], m["variant"]), []).append(float(v))
+    fam: Family = {}
+    for (t, n, d, a) in sorted({k[:4] for k in g}):
+        for method, baseline, _ in CLAIMS:
+            if (t, n, d, a, method) in g and (t, n, d, a, baseline) in g:
+                fam[t, n, d, a, method, baseline] = (g[t, n, d, a, method], g[t, n, d, a, baseline], True)
+    return compare_family(fam)
+
+
+# --- text and figure --------------------------------------------------------------------------------
+
+
+def _f(x: float, digits: int = 2) -> str:
+    return "—" if math.isnan(x) else f"{x:.{digits}f}"
+
+
+def score_table(cs: Mapping[Method, list[Point]]) -> str:
+    from sgf_cli.evaluation.report import markdown_table
+
+    rows = []
+    for (a, v), pts in cs.items():
+        for p in pts:
+            ret = f"{np.mean(p.returns):.1f}" if p.returns else "—"
+            rows.append([method_label(a, v), p.demos, len(p.scores), f"{_f(p.iqm)} [{_f(p.ci[0])}, {_f(p.ci[1])}]",
+                         ", ".join(f"{x:.2f}" for x in p.scores), ret, _f(p.rho), _f(p.train_s, 0)])
+    header = ["method", "M", "seeds", "normalised score: IQM [95% CI]", "per seed", "true return (mean)",
+              "reward ρ (IQM)", "train s / cell"]
+    return markdown_table(header, rows)
+
+
+def efficiency_table(cs: Mapping[Method, list[Point]]) -> str:
+    from sgf_cli.evaluation.report import markdown_table
+
+    rows = []
+    for (a, v), pts in cs.items():
+        d = demos_to(pts)
+        tried = max(p.demos for p in pts)
+        row = [method_label(a, v), str(d) if d is not None else f"> {tried}"]
+        base = cs.get((a, "none"))
+        row.append(multiplier(base, pts).text() if base and v != "none" else "—")
+        rows.append(row)
+    return markdown_table(["method", f"demos to {THRESHOLD:g} (IQM)", "symmetry multiplier (baseline / this)"], rows)
+
+
+def verdict_table(fam: Mapping[tuple, Comparison], task: str, n_agents: int) -> str:
+    from sgf_cli.evaluation.report import fmt_p, fmt_stat, markdown_table
+
+    said = {(m, b): text for m, b, text in CLAIMS}
+    rows = []
+    for (t, n, d, a, m, b), c in fam.items():
+        if (t, n) != (task, n_agents):
+            continue
+        rows.append([said[m, b], d, a.upper(), fmt_stat(c.method, 3), fmt_stat(c.baseline, 3),
+                     c.verdict.text(3), fmt_p(c.verdict.p), fmt_p(c.verdict.p_holm)])
+    if not rows:
+        return "No confirmatory comparisons (no cells at the confirmatory M).\n"
+    return markdown_table(["claim", "M", "algo", "method: mean ± std", "baseline: mean ± std",
+                           "verdict (Δ mean [95% CI])", "p", "p (Holm)"], rows)
+
+
+def figure(cs: Mapping[Method, list[Point]], task: str, n_agents: int):
+    """Normalised score against M (log axis): one colour per method, the IQM and its 95% CI band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for (a, v), pts in cs.items():
+        xs = [p.demos for p in pts]
+        color = COLORS.get((a, v))
+        ax.plot(xs, [p.iqm for p in pts], marker="o", color=color, label=method_label(a, v))
+        ax.fill_between(xs, [p.ci[0] for p in pts], [p.ci[1] for p in pts], color=color, alpha=0.18, lw=0)
+    ax.axhline(1.0, color="k", lw=1, label="expert")
+    ax.axhline(THRESHOLD, color="k", lw=0.8, ls=":", label=f"{THRESHOLD:g} of the expert")
+    ax.set_xscale("log")
+    ax.set_xlabel("demonstrations M (joint transitions, log scale)")
+    ax.set_ylabel("normalised score (IQM over seeds, 95% CI)")
+    ax.set_title(f"{task}, N = {n_agents}: score against the number of demonstrations", fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    return fig
+
+
+def task_markdown(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int, fam: Mapping[tuple, Comparison],
+                  figure_name: str, remake: str) -> str:
+    cs = curves(runs, task, n_agents)
+    seeds = sorted({m["seed"] for m in runs if m.get("task") == task and m.get("n_agents") == n_agents})
+    n_tests = sum(1 for c in fam.values() if c.holds is not None)
+    return "\n".join([
+        f"# {task}, N = {n_agents}: where symmetry pays\n",
+        f"Seeds {seeds}; the normalised score is (R − R_random) / (R_expert − R_random) over the evaluation's "
+        "episodes. Curves: the interquartile mean (IQM) over seeds, with its 95% percentile-bootstrap CI.\n",
+        f"![score against M]({figure_name})\n",
+        "## Demonstrations needed\n",
+        efficiency_table(cs),
+        "\n## The claims, at the confirmatory M\n",
+        f"A claim 'holds' only at p < 0.05 by the {TEST_NAME}, over all {n_tests} comparisons of this study "
+        "(every task); otherwise it is 'not shown', with the difference of the mean scores and its 95% "
+        "bootstrap CI.\n",
+        verdict_table(fam, task, n_agents),
+        "\n## Every point\n",
+        score_table(cs),
+        "\n## Remake\n",
+        f"```sh\n{remake}\n```\n",
+    ])

@@ -1,0 +1,82 @@
+"""`sgf study`: the sample-efficiency study's pages from its cells' metrics.
+
+OUT/README.md (the summary of every task), OUT/TASK-nN.md and OUT/TASK-nN.png (score against M), and
+OUT/study.json (every point and test, as data).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from sgf_cli.config import StudyConfig
+from sgf_cli.errors import SgfError
+from sgf_cli.evaluation import study as st
+from sgf_cli.evaluation.report import method_label
+from stages.io import atomic_dir, claim
+from stages.report import find_metrics
+
+REMAKE = ("sgf sweep --study   # runs what is missing; complete cells are skipped\n"
+          "sgf study --out {out}")
+
+
+def run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool = False) -> dict[str, Any]:
+    """force: replace an --out folder sgf did not write."""
+    with claim(out, tuple(inputs), force=force):
+        return _run(cfg, inputs, Path(out), force)
+
+
+def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[str, Any]:
+    runs, _ = find_metrics(inputs)
+    runs = [m for m in runs if m["task"] in cfg.tasks and m["n_agents"] in cfg.agents]
+    if not runs:
+        raise SgfError(f"study: no cells of tasks {cfg.tasks} at N = {cfg.agents} under "
+                       f"{', '.join(map(str, inputs))} (run `sgf sweep --study` first)")
+    fam = st.family(runs, cfg.confirm)
+    teams = sorted({(m["task"], m["n_agents"]) for m in runs}, key=lambda k: (cfg.tasks.index(k[0]), k[1]))
+    summary: dict[str, Any] = {"cells": len(runs), "teams": [], "tests": [], "test": st.TEST_NAME}
+    import matplotlib.pyplot as plt
+
+    with atomic_dir(out, force=force) as tmp:
+        index = ["# Sample efficiency: where symmetry pays\n",
+                 f"{len(runs)} cells. One page per task; the claims are tested at M = {cfg.confirm} only.\n"]
+        for task, n in teams:
+            name = f"{task}-n{n}"
+            cs = st.curves(runs, task, n)
+            fig = st.figure(cs, task, n)
+            fig.savefig(tmp / f"{name}.png", dpi=120)
+            plt.close(fig)
+            (tmp / f"{name}.md").write_text(st.task_markdown(runs, task, n, fam, f"{name}.png",
+                                                             REMAKE.format(out=out)))
+            index.append(f"## [{task}, N = {n}]({name}.md)\n")
+            index.append(st.efficiency_table(cs))
+            summary["teams"].append({"task": task, "n_agents": n, "methods": [
+                {"algo": a, "variant": v, "label": method_label(a, v), "demos_to_90": st.demos_to(pts),
+                 "points": [{"demos": p.demos, "n": len(p.scores), "iqm": p.iqm, "ci": list(p.ci),
+                             "rho": p.rho, "train_s": p.train_s} for p in pts]} for (a, v), pts in cs.items()]})
+        for (t, n, d, a, m, b), c in fam.items():
+            v = c.verdict
+            summary["tests"].append({"task": t, "n_agents": n, "demos": d, "algo": a, "method": m, "baseline": b,
+                                     "holds": c.holds, "p": v.p, "p_holm": v.p_holm, "diff": v.diff,
+                                     "diff_ci": list(v.ci)})
+        (tmp / "README.md").write_text("\n".join(index))
+        (tmp / "study.json").write_text(json.dumps(_finite(summary), indent=1) + "\n")
+    held = sum(1 for x in summary["tests"] if x["holds"])
+    typer.echo(f"study: {len(runs)} cells, {len(teams)} tasks; {held} of {len(fam)} claims hold (p < 0.05, Holm) "
+               f"-> {out / 'README.md'}")
+    return summary
+
+
+def _finite(x: Any) -> Any:
+    """NaN (no value) as JSON null."""
+    if isinstance(x, float) and math.isnan(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x

@@ -1,0 +1,148 @@
+"""The sample-efficiency study: its cells (sgf sweep --study), its statistics, and its pages (sgf study)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy import stats
+
+from sgf_cli.config import StudyConfig
+from sgf_cli.errors import SgfError
+from sgf_cli.evaluation import stats as sst
+from sgf_cli.evaluation import study as st
+from stages.cell import cell_job, expand, study_cells, team_job
+from tests.cli_support import run_cli
+
+# The normalised score a method reaches at M: the S- method gets there with 1/5 of the demos.
+LEVEL = {"none": lambda m: min(0.95, m / 1000), "normal": lambda m: min(0.95, m / 400),
+         "sad": lambda m: min(0.97, m / 200)}
+DEMOS = (10, 30, 100, 300, 1000)
+
+
+def synthetic_study(root: Path, seeds=(0, 1, 2, 3, 4)) -> None:
+    rng = np.random.default_rng(3)
+    for v, level in LEVEL.items():
+        for m in DEMOS:
+            for s in seeds:
+                d = root / "cells" / f"rendezvous-n10-m{m}-ma-airl-{v}-s{s}"
+                d.mkdir(parents=True)
+                score = level(m) + rng.normal(0, 0.01)
+                (d / "metrics.json").write_text(json.dumps({
+                    "task": "rendezvous", "n_agents": 10, "demos": m, "algo": "ma-airl", "variant": v, "seed": s,
+                    "return_mean": -170 + 144 * score, "normalized_score": score, "expert_return": -26.0,
+                    "reward_pearson_expert": 0.7 if v == "sad" else 0.2, "cell": {"train_s": 250.0}}))
+
+
+def test_holm_matches_the_step_down_definition():
+    p = [0.01, 0.04, 0.03, 0.005, math.nan]
+    adj = sst.holm(p)
+    # sorted: 0.005*4, 0.01*3, 0.03*2, 0.04*1 -> monotone: 0.02, 0.03, 0.06, 0.06
+    assert adj[:4] == pytest.approx([0.03, 0.06, 0.06, 0.02]) and math.isnan(adj[4])
+
+
+def test_rank_test_is_one_sided_and_needs_two_a_side():
+    a, b = [5.0, 6, 7, 8, 9], [1.0, 2, 3, 4, 0]
+    assert sst.rank_p(a, b) == pytest.approx(1 / 252)  # complete separation, 5 v 5
+    assert sst.rank_p(b, a) > 0.99
+    assert sst.rank_p(a, b, higher_is_better=False) > 0.99
+    assert math.isnan(sst.rank_p([1.0], b))
+    assert sst.rank_p(a, b) == pytest.approx(stats.mannwhitneyu(a, b, alternative="greater").pvalue)
+
+
+def test_iqm_and_its_ci():
+    x = [0.1, 0.9, 0.91, 0.92, 5.0, 0.93, 0.94, 0.95]
+    assert sst.iqm(x) == pytest.approx(np.mean(sorted(x)[2:6]))
+    lo, hi = sst.iqm_ci(x)
+    assert lo <= sst.iqm(x) <= hi
+    lo, hi = sst.iqm_ci([0.90, 0.91, 0.92, 0.93, 0.94])
+    assert 0.90 <= lo < hi <= 0.94
+    assert sst.iqm_ci([0.5]) == (0.5, 0.5)
+
+
+def test_demos_to_90_and_the_multiplier():
+    pts = st.curves([{"task": "t", "n_agents": 1, "algo": "ma-airl", "variant": v, "demos": m, "seed": 0,
+                      "normalized_score": LEVEL[v](m)} for v in LEVEL for m in DEMOS], "t", 1)
+    base, sad = pts["ma-airl", "none"], pts["ma-airl", "sad"]
+    assert st.demos_to(base) == 1000 and st.demos_to(sad) == 300 and st.demos_to(pts["ma-airl", "normal"]) == 1000
+    assert st.multiplier(base, sad).text() == f"{1000 / 300:g}"
+    never = base[:-1]  # the baseline never reaches 0.9 within M <= 300
+    m = st.multiplier(never, sad)
+    assert m.lower_bound and m.value == pytest.approx(1.0) and m.text().startswith("≥")
+    dip = [st.Point(d, (s,), s, (s, s), (), math.nan, math.nan) for d, s in ((10, 0.95), (30, 0.5), (100, 0.92))]
+    assert st.demos_to(dip) == 100  # it must stay above from there on
+
+
+def test_the_study_pages(tmp_path, monkeypatch, capsys):
+    root = tmp_path / "study"
+    synthetic_study(root)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "pages"
+    code, stdout, err = run_cli(monkeypatch, capsys, "study", str(root), "--out", str(out), "--set",
+                                "study.confirm=[100]")
+    assert code == 0, err
+    page = (out / "rendezvous-n10.md").read_text()
+    assert (out / "rendezvous-n10.png").read_bytes()[:4] == b"\x89PNG"
+    data = json.loads((out / "study.json").read_text())
+    tests = data["tests"]
+    assert {(t["method"], t["baseline"]) for t in tests} == {("sad", "none"), ("normal", "none"), ("sad", "normal")}
+    assert all(t["demos"] == 100 for t in tests)  # only the confirmatory M is tested
+    by = {(t["method"], t["baseline"]): t for t in tests}
+    assert by["sad", "none"]["holds"] is True  # 5 v 5 complete separation survives Holm over 3
+    assert by["sad", "none"]["p_holm"] == pytest.approx(3 / 252)
+    assert by["sad", "none"]["diff"] == pytest.approx(0.5 - 0.1, abs=0.02)
+    methods = {m["variant"]: m for m in data["teams"][0]["methods"]}
+    assert methods["sad"]["demos_to_90"] == 300 and methods["none"]["demos_to_90"] == 1000
+    assert "S-MA-AIRL" in page and "holds (Δ" in page and "| 3.33333 |" in page  # the multiplier 1000 / 300
+
+
+def test_few_seeds_are_not_shown(tmp_path):
+    from stages import study as stage
+
+    root = tmp_path / "study"
+    synthetic_study(root, seeds=(0, 1))
+    res = stage.run(StudyConfig(confirm=[100, 300]), [root], tmp_path / "pages")
+    assert res["tests"] and not any(t["holds"] for t in res["tests"])  # 2 v 2 can never reach p < 0.05
+    assert "not shown (Δ" in (tmp_path / "pages" / "rendezvous-n10.md").read_text()
+
+
+def test_no_cells_is_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "empty").mkdir()
+    code, _, err = run_cli(monkeypatch, capsys, "study", "empty", "--out", "pages")
+    assert code != 0 and "no cells" in err and not (tmp_path / "pages").exists()
+
+
+def test_study_cells_carry_their_overrides(tmp_path):
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"study": {"extent": ["full"], "root": "st", "demos": [30, 100],
+                                                "seeds": [0], "variants": ["none", "sad"]}}))
+    teams, cells = expand(params)
+    mine = [c for c in cells if c.root == "st"]
+    assert len(mine) == 4 and [t for t in teams if t.root == "st"][0].sets == ("train_expert.expert=scripted",)
+    job = team_job(mine[0].team, params)
+    assert job.train_expert.expert == "scripted"  # the study's override
+    assert team_job(mine[0].team, params, ["train_expert.expert=mappo"]).train_expert.expert == "mappo"  # --set wins
+    assert cell_job(mine[0], params).team_hash == job.hash
+    assert study_cells(StudyConfig()) == []  # off by default
+
+
+def test_study_config_is_checked():
+    with pytest.raises(SgfError, match="study.variants: unknown 'both'"):
+        StudyConfig(variants=["both"])
+    with pytest.raises(SgfError, match="--set: expected section.key=value"):
+        StudyConfig(sets=["nonsense"])
+
+
+def test_sweep_study_runs_only_the_study(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run_cli(monkeypatch, capsys, "sweep", "--study", "--dry-run", "--set", "study.seeds=[0]",
+                             "--set", "study.demos=[100]")
+    assert code == 0, err
+    lines = [ln for ln in out.splitlines() if ln.startswith("would run")]
+    assert lines and all("docs/results/study" in ln for ln in lines)
+    assert sum("cell" in ln for ln in lines) == 3 and "1 teams and 3 cells" in out

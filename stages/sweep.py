@@ -98,7 +98,23 @@ def _execute(job: TeamJob | CellJob) -> tuple[str, str]:
         return "error", f"{type(e).__name__}: {e}".splitlines()[0]
 
 
-def _init_worker(threads: int, cwd: str | None = None) -> None:
+def _die_with_parent() -> None:
+    """Ask Linux to SIGTERM this worker when the driver dies, even by kill -9 (it can clean up nothing then):
+    orphaned workers finished their cell and then waited forever, ~550 MB each."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    parent = os.getppid()
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() != parent:  # the driver died before the request took hold
+        os._exit(1)
+
+
+def _init_worker(threads: int, cwd: str | None = None, parent_watch: bool = True) -> None:
+    if parent_watch:
+        _die_with_parent()
     os.environ.update(WORKER_ENV, OMP_NUM_THREADS=str(threads))
     if cwd is not None:
         os.chdir(cwd)
@@ -121,7 +137,7 @@ def _remote_job(job: TeamJob | CellJob, inputs: bytes | None, threads: int) -> t
     return its outputs (and its log) as a tar archive."""
     here = os.getcwd()
     with tempfile.TemporaryDirectory(prefix="sgf-sweep-") as tmp:
-        _init_worker(threads, tmp)
+        _init_worker(threads, tmp, parent_watch=False)  # a Ray worker outlives tasks: Ray manages it
         try:
             if inputs is not None:
                 with tarfile.open(fileobj=io.BytesIO(inputs), mode="r:gz") as tar:

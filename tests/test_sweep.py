@@ -4,6 +4,7 @@ half-written ones redone, and the local and Ray backends writing the same cells 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -118,3 +119,47 @@ def _ray_writes_what_local_wrote(project: Path, other: Path, monkeypatch) -> Non
         assert r.exit_code == 0, r.output
         reports.append(json.loads((out / "report.json").read_text()))
     assert reports[0] == reports[1] and reports[0]["runs"] == 2
+
+
+DRIVER = """
+import os, sys, time
+from stages.sweep import _Local
+pool = _Local(1, 1)
+pid = pool.pool.submit(os.getpid).result()
+pool.pool.submit(time.sleep, 120)
+print(pid, flush=True)
+time.sleep(120)
+"""
+
+
+def test_workers_die_with_a_killed_driver(tmp_path):
+    """kill -9 of the sweep's driver: its workers must not live on (they would hang, ~550 MB each)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER], stdout=subprocess.PIPE, text=True,
+                            cwd=Path(__file__).resolve().parents[1])
+    try:
+        worker = int(proc.stdout.readline())
+        os.kill(worker, 0)  # alive
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        deadline = time.monotonic() + 15
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        if _alive(worker):
+            os.kill(worker, signal.SIGKILL)
+            raise AssertionError("the worker outlived its killed driver")
+    finally:
+        proc.kill()
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie waiting for a reaper is dead)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state != "Z"

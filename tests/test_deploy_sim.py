@@ -148,3 +148,27 @@ def test_fleet_must_match_the_task():
     cfg5 = dataclasses.replace(FleetConfig(robots=limos(5)), rate=15.0)
     with pytest.raises(DeployAbort, match="whole multiple"):
         Controller(task, cfg5, SimFleet(cfg5, FleetSim(cfg5)), scripted(task))
+
+
+@pytest.mark.parametrize("when", [0, 40])
+def test_a_non_finite_command_never_reaches_a_robot(when):
+    """A policy that turns NaN (an export fine at batch 8, NaN at batch 1 did this) stops the run at the last
+    gate: no NaN is published, every robot gets zeros, and the run reports why."""
+    task = _task("rendezvous", 5)
+    cfg = FleetConfig(robots=limos(5, 0, "differential"))
+    sim = FleetSim(cfg, SimParams(), (), seed=1, task=task)
+    fleet = SimFleet(cfg, sim)
+    fleet.connect(1.0)
+    law, calls = scripted(task), []
+
+    def goes_nan(vec, obs):
+        calls.append(1)
+        a = np.asarray(law(vec, obs), dtype=float)
+        return a * np.nan if len(calls) > when else a
+
+    res = Controller(task, cfg, fleet, goes_nan, DeployOptions(duration=12.0)).execute()
+    truth = sim.ground_truth()
+    assert not res.completed and "non-finite command" in res.reason
+    c = np.array(truth["commands"]).reshape(-1, 5)
+    assert np.isfinite(c).all() and len(c) > 0
+    assert np.all(np.array(truth["final_commands"]) == 0.0)

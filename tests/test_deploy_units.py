@@ -289,3 +289,15 @@ def test_fault_syntax():
 ])
 def test_is_loopback_parses_and_resolves_the_host(url, local):
     assert is_loopback(url) is local
+
+
+@pytest.mark.parametrize(("data", "message"), [
+    ({"offset": math.inf}, "offset: expected a finite number"),
+    ({"half": math.inf}, "half: expected a finite number"),
+    ({"rate": math.nan}, "rate: expected a finite number"),
+    ({"scale": -math.inf}, "scale: expected a finite number"),
+    ({"robots": [{"name": "a"}, {"name": "b", "cmd_topic": "/a/cmd_vel"}]}, "share the topic /a/cmd_vel"),
+])
+def test_fleet_configs_with_non_finite_values_or_shared_topics_are_refused(data, message):
+    with pytest.raises(FleetConfigError, match=message):
+        from_dict(data, robots=None if "robots" in data else 3)

@@ -73,6 +73,13 @@ class FleetConfig:
                 if not str(getattr(r, key)).startswith("/"):
                     raise FleetConfigError(f"robots.{r.name}.{key}: a topic name starting with '/', "
                                            f"got {getattr(r, key)!r}")
+        topics = [t for r in self.robots for t in (r.cmd_topic, r.pose_topic)]
+        shared = sorted({t for t in topics if topics.count(t) > 1})
+        if shared:
+            raise FleetConfigError(f"robots: two robots share the topic {shared[0]} (each needs its own)")
+        for key in ("half", "rate", "velocity_filter", "scale", "offset"):
+            if not math.isfinite(getattr(self, key)):
+                raise FleetConfigError(f"{key}: must be a finite number, got {getattr(self, key)!r}")
         for key in ("half", "rate", "velocity_filter"):
             if not getattr(self, key) > 0:
                 raise FleetConfigError(f"{key}: must be positive, got {getattr(self, key)!r}")
@@ -176,6 +183,6 @@ def _robot(i: int, r: Any) -> RobotSpec:
 
 
 def _num(key: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise FleetConfigError(f"{key}: expected a number, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise FleetConfigError(f"{key}: expected a finite number, got {v!r}")
     return float(v)

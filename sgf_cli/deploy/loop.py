@@ -327,6 +327,11 @@ class Controller(FleetView):
         cmd = clamp_twist(to_twist(v, s.theta, self.diff, self.config.offset), lim.max_linear, lim.max_angular)
         cmd[stopped | ~self.commanded] = 0.0
         sent = cmd if self.options.armed else self.backend.zero()
+        bad = ~np.isfinite(np.asarray(sent, dtype=float)).all(-1)
+        if bad.any():  # the last gate: a NaN or inf never reaches a robot
+            self.backend.publish(self.backend.zero())
+            raise DeployAbort(f"non-finite command for {', '.join(names[i] for i in np.flatnonzero(bad))} "
+                              "(policy output or fleet config): zeros sent to every robot")
         t3 = time.perf_counter()
         self.backend.publish(sent)
         t4 = time.perf_counter()

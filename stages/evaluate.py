@@ -35,13 +35,39 @@ def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out
         return _run(task_cfg, cfg, Path(model), Path(out), force)
 
 
+def _check_recorded_expert(spec: str, info: dict, task) -> None:
+    """The expert the score is normalised by must be the one that made the demos: its path is relative to
+    where collect ran, and whatever sits there now scored 1.000 against itself."""
+    from stages.collect import expert_hash
+    from stages.policies import is_builtin
+
+    want = (info.get("demos_file") or {}).get("producer", {}).get("expert_sha256")
+    if want is None or is_builtin(spec, task):
+        return
+    try:
+        have = expert_hash(spec, task)
+    except (SgfError, OSError):
+        raise SgfError(f"evaluate: the demos' expert {spec!r} is not there (run from the folder collect ran in, "
+                       "or pass --expert)") from None
+    if have != want:
+        raise SgfError(f"evaluate: {spec} is not the expert that made the demos (sha256 {have[:12]}, recorded "
+                       f"{want[:12]}); pass --expert to compare with another")
+
+
 def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Path, force: bool) -> dict:
     if cfg.episodes < 1:
         raise SgfError(f"evaluate.episodes: must be at least 1, got {cfg.episodes}")
     info_path = model / "train.json"
     if not info_path.is_file():
         raise SgfError(f"model: {model} is not a run folder of sgf train (no train.json)")
-    info = json.loads(info_path.read_text())
+    if cfg.recovery_episodes < 1:
+        raise SgfError(f"evaluate.recovery_episodes: must be at least 1, got {cfg.recovery_episodes}")
+    try:
+        info = json.loads(info_path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise SgfError(f"model: {info_path} is not JSON ({e})") from None
+    if not isinstance(info, dict):
+        raise SgfError(f"model: {info_path} is not a train.json (a {type(info).__name__}, not a mapping)")
     actor, task_params, _ = load_policy_file(model / "policy.pt")
     task = task_from_params(task_params)
     if task_cfg is not None:
@@ -50,6 +76,8 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
 
     learned_pol = actor_policy(actor)
     expert_spec = cfg.expert or info.get("expert") or "scripted"
+    if not cfg.expert:
+        _check_recorded_expert(expert_spec, info, task)
     expert_pol = load_policy(expert_spec, task, seed=cfg.seed + 1)
     rand_pol = random_policy(task, torch.Generator().manual_seed(cfg.seed + 2))
     learned = rollout(task, learned_pol, cfg.episodes, cfg.seed).summary()

@@ -176,3 +176,38 @@ def test_both_methods_beat_a_random_policy(algo, tmp_path_factory):
     rand = rollout(task, random_policy(task, torch.Generator().manual_seed(0)), 30, 5).summary()["return_mean"]
     expert = rollout(task, scripted_policy(task), 30, 5).summary()["return_mean"]
     assert learned > rand + 0.4 * (expert - rand), (learned, rand, expert)
+
+
+def test_evaluate_checks_the_recorded_expert(tmp_path, monkeypatch):
+    """The score is normalised by the expert that made the demos, found at the path collect recorded: a
+    different file there (or none, from another folder) is refused, not scored against."""
+    from sgf_cli.config import AugmentConfig, CollectConfig, TrainExpertConfig
+    from stages import train_expert
+
+    monkeypatch.chdir(tmp_path)
+    train_expert.run(TASK, TrainExpertConfig(expert="scripted", eval_episodes=2), Path("expert"))
+    collect.run(TASK, CollectConfig(expert="expert", episodes=6, seed=1), "demos.parquet")
+    augment.run(AugmentConfig(), "demos.parquet", "aug.parquet", None)
+    train.run(TASK, TINY, "aug.parquet", "model")
+    cfg = EvaluateConfig(episodes=2, recovery_episodes=1)
+    assert evaluate.run(None, cfg, "model", "eval")["expert_return"] < 0
+    spec = json.loads(Path("expert/expert.json").read_text())
+    Path("expert/expert.json").write_text(json.dumps({**spec, "task": {**spec["task"], "v_max": 1.0}}))
+    with pytest.raises(SgfError, match="not the expert that made the demos"):
+        evaluate.run(None, cfg, "model", "eval2")
+    assert evaluate.run(None, replace(cfg, expert="scripted"), "model", "eval2")  # named explicitly: allowed
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    with pytest.raises(SgfError, match="expert 'expert' is not there"):
+        evaluate.run(None, cfg, tmp_path / "model", "eval")
+
+
+@pytest.mark.parametrize(("text", "message"), [("{not json", "is not JSON"), ("[1, 2]", "a list, not a mapping")])
+def test_evaluate_refuses_a_broken_train_json(demos, tmp_path, text, message):
+    out = tmp_path / "model"
+    train.run(TASK, TINY, demos["aug"], out)
+    (out / "train.json").write_text(text)
+    with pytest.raises(SgfError, match=message):
+        evaluate.run(None, EvaluateConfig(episodes=2), out, tmp_path / "eval")
+    with pytest.raises(SgfError, match="recovery_episodes: must be at least 1"):
+        evaluate.run(None, EvaluateConfig(episodes=2, recovery_episodes=0), out, tmp_path / "eval")

@@ -32,6 +32,8 @@ from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from stages.io import atomic_file, claim, partial_dir, replace_dir, write_json
 from stages.tracking import Tracker, plot_curves
 
+# Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
+RESUMABLE = {"iterations", "checkpoint_every"}
 VARIANTS = {(False, False): "none", (True, False): "normal", (True, True): "sad", (False, True): "sad-only"}
 
 
@@ -115,6 +117,7 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
         state = read_torch_file(ckpt, "resume")
         if state.get("identity") != identity:
             raise SgfError(f"resume: {ckpt} belongs to another run ({state.get('identity')}), not {identity}")
+        _check_resumable(state, cfg, demos_info, ckpt)
         trainer.load_state_dict(state["trainer"])
     else:
         shutil.rmtree(work, ignore_errors=True)
@@ -138,12 +141,26 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
                             acc_g=f"{stats['disc_acc_generated']:.2f}")
             if trainer.round % cfg.checkpoint_every == 0 or trainer.round == cfg.iterations:
                 with atomic_file(ckpt) as tmp:
-                    write_torch_file({"identity": identity, "trainer": trainer.state_dict()}, tmp)
+                    write_torch_file({"identity": identity, "config": asdict(cfg),
+                                      "demos_sha256": demos_info["sha256"], "trainer": trainer.state_dict()}, tmp)
     finally:
         bar.close()
         tracker.close()
     seconds = time.perf_counter() - t0
     return _finish(task, cfg, trainer, work, out, identity, demos_info, seconds, force)
+
+
+def _check_resumable(state: dict, cfg: TrainConfig, demos_info: dict, ckpt: Path) -> None:
+    """A resumed run continues the same training: the same demos and every key but the RESUMABLE ones."""
+    saved = state.get("demos_sha256")
+    if saved is not None and saved != demos_info["sha256"]:
+        raise SgfError(f"resume: {demos_info['path']} changed since {ckpt} was written (sha256 "
+                       f"{demos_info['sha256'][:12]}, the checkpoint's {saved[:12]})")
+    before, now = state.get("config") or {}, asdict(cfg)
+    for key in sorted(now):
+        if key not in RESUMABLE and key in before and before[key] != now[key]:
+            raise SgfError(f"resume: train.{key} is {now[key]!r}, the checkpoint's {before[key]!r} (only "
+                           f"{', '.join(sorted(RESUMABLE))} may change on --resume)")
 
 
 def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out: Path, identity: dict,

@@ -211,3 +211,23 @@ def test_evaluate_refuses_a_broken_train_json(demos, tmp_path, text, message):
         evaluate.run(None, EvaluateConfig(episodes=2), out, tmp_path / "eval")
     with pytest.raises(SgfError, match="recovery_episodes: must be at least 1"):
         evaluate.run(None, EvaluateConfig(episodes=2, recovery_episodes=0), out, tmp_path / "eval")
+
+
+def test_resume_refuses_changed_demos_or_settings(demos, tmp_path):
+    """Only --iterations (and checkpoint_every) may change on --resume: a changed lr was ignored (the restored
+    optimiser won) yet recorded in train.json, and changed demos were trained on silently."""
+    out = tmp_path / "m"
+    train.run(TASK, TINY, demos["aug"], out)
+    for change, message in (({"lr": 1e-2}, "train.lr is 0.01, the checkpoint's 0.0003"),
+                            ({"disc_steps": 3}, "train.disc_steps is 3")):
+        with pytest.raises(SgfError, match=message):
+            train.run(TASK, replace(TINY, iterations=3, **change), demos["aug"], out, resume=True)
+    changed = tmp_path / "changed.parquet"
+    from sgf_cli.config import AugmentConfig, CollectConfig
+
+    collect.run(TASK, CollectConfig(expert="scripted", episodes=12, seed=2), tmp_path / "d2.parquet")
+    augment.run(AugmentConfig(), tmp_path / "d2.parquet", changed, None)
+    with pytest.raises(SgfError, match="changed since"):
+        train.run(TASK, replace(TINY, iterations=3), changed, out, resume=True)
+    res = train.run(TASK, replace(TINY, iterations=3, checkpoint_every=2), demos["aug"], out, resume=True)
+    assert res["rounds"] == 3

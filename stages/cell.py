@@ -80,6 +80,11 @@ class Team:
     def demos_aug(self) -> Path:
         return self.dir / "demos_aug.parquet"
 
+    @property
+    def stamp(self) -> Path:
+        """team.json: the configs the team was made with, written after its last stage."""
+        return self.dir / "team.json"
+
     def outputs(self) -> tuple[Path, ...]:
         return self.expert, self.demos, self.demos_aug
 
@@ -280,9 +285,17 @@ def run(cell: Cell, params_file: str | Path | None, sets: list[str] | None = Non
 # (the expert a demo file came from, the demos a policy was trained on) are then the same however it ran.
 
 
-def team_complete(team: Team) -> bool:
-    """Each team stage writes its output atomically, and augment runs last."""
-    return all(p.exists() for p in team.outputs())
+def team_complete(job: TeamJob) -> bool:
+    """Made by these configs: its outputs exist (each written atomically) and team.json, written after the
+    last, holds the job's hash. A team made with other configs (collect.episodes changed, say) is remade, as
+    DVC would rerun its stages."""
+    team = job.team
+    if not all(p.exists() for p in team.outputs()):
+        return False
+    try:
+        return json.loads(team.stamp.read_text()).get("config_hash") == job.hash
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def cell_state(job: CellJob) -> str:
@@ -305,6 +318,7 @@ def run_team(job: TeamJob) -> None:
     train_expert.run(job.task, job.train_expert, team.expert)
     collect.run(job.task, replace(job.collect, expert=str(team.expert)), team.demos)
     augment.run(job.augment, team.demos, team.demos_aug, job.task)
+    write_json(team.stamp, {"team": team.name, "config_hash": job.hash, "sgf_version": __version__})
 
 
 def run_cell(job: CellJob) -> dict[str, Any]:

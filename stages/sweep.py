@@ -282,7 +282,7 @@ def plan(params_file: str | Path | None, sets: list[str] | None, match: Callable
     todo = [j for j in cjobs if force or cell_state(j) != "complete"]
     done = [j for j in cjobs if j not in todo]
     needed = sorted({j.cell.team for j in todo})
-    tjobs = [team_job(t, params_file, sets) for t in needed if not team_complete(t)]
+    tjobs = [j for j in (team_job(t, params_file, sets) for t in needed) if not team_complete(j)]
     return tjobs, todo, done
 
 

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from sgf_cli.cli import app
 from sgf_cli.config import SweepConfig
 from stages import sweep
-from stages.cell import Cell
+from stages.cell import Cell, team_complete
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD = [Cell("data/grid", "rendezvous", 3, 20, "ma-gail", v, 0) for v in ("none", "sad")]
@@ -163,3 +163,21 @@ def _alive(pid: int) -> bool:
     except (FileNotFoundError, IndexError):
         return False
     return state != "Z"
+
+
+def test_a_team_made_with_other_configs_is_remade(tmp_path, monkeypatch):
+    """After --set collect.episodes=4 the team's demos are stale: the sweep remakes the team (as DVC reruns
+    grid_collect), where it used to say '0 teams' and retrain the cells on the old demos."""
+    project = tmp_path / "p"
+    project.mkdir()
+    params = tiny_params(project / "params.yaml", [20], ["none"])
+    monkeypatch.chdir(project)
+    assert not sweep.run(params, [], SweepConfig(jobs=1)).failed
+    teams, _, done = sweep.plan(params, [])
+    assert teams == [] and len(done) == 1
+    teams, todo, _ = sweep.plan(params, ["collect.episodes=4"])
+    assert [t.team.name for t in teams] == ["rendezvous-n3"] and len(todo) == 1
+    job = teams[0]
+    assert not team_complete(job) and team_complete(sweep.team_job(job.team, params))
+    (project / "data/grid/teams/rendezvous-n3/team.json").unlink()  # made by hand or by DVC: not known
+    assert not team_complete(sweep.team_job(job.team, params))

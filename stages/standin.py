@@ -32,6 +32,11 @@ def run(task_cfg: TaskConfig, robots: int, config: str, host: str, port: int, se
     if not mocap_rate > 0:
         raise SgfError(f"standin: --mocap-rate must be positive, got {mocap_rate}")
     fleet = fleet_for(config, robots, {"name": task_cfg.name, "n_agents": task_cfg.n_agents})
+    from sgf_cli.deploy.protocol import is_loopback
+
+    if not is_loopback(f"ws://{host}:1" if ":" not in host else f"ws://[{host}]:1"):
+        typer.echo(f"standin: warning: listening on {host}, reachable from other machines: the bridge has no "
+                   "authentication, and anyone who reaches it can command the simulated robots", err=True)
     if drive is not None:
         if drive not in ("differential", "mecanum"):
             raise SgfError(f"standin: --drive is differential or mecanum, got {drive!r}")

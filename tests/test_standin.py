@@ -134,3 +134,15 @@ def test_the_prey_runs_the_evader_rule_once_the_hunt_starts(tmp_path):
     moved = math.hypot(p2.x - p1.x, p2.y - p1.y)
     assert 0.2 < moved < 0.7  # 15 task units/s at 25 units/m is 0.6 m/s (less where it meets the arena edge)
     assert all(int(c[1]) == 0 for c in truth["commands"])
+
+
+@pytest.mark.parametrize(("host", "warned"), [("0.0.0.0", True), ("127.0.0.1", False)])
+def test_listening_beyond_this_machine_warns(host, warned, capsys, monkeypatch):
+    from sgf_cli.config import TaskConfig
+    from sgf_cli.deploy import standin
+    from stages import standin as stage
+
+    monkeypatch.setattr(standin, "run", lambda *a, **k: {"commands": [], "collisions": [], "exits": []})  # no server
+    stage.run(TaskConfig(name="rendezvous", n_agents=2), 2, "", host, 0, duration=0.3)
+    err = capsys.readouterr().err
+    assert ("reachable from other machines" in err) is warned

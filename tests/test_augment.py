@@ -202,3 +202,32 @@ def test_installed_command_exits_non_zero_with_one_line(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip() == f"error: demos: {bad} is not a Parquet file"
     assert not (tmp_path / "o.parquet").exists()
+
+
+def test_check_fails_when_simulator_demos_do_not_replay(tmp_path, monkeypatch, capsys):
+    """Collected demos replay through their simulator to ~1e-6; a file whose rows do not (changed values,
+    a stale file without its checksum) fails --check instead of printing 16.7 and exiting 0."""
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from sgf_cli.data.schema import META_KEY
+
+    src = tmp_path / "d.parquet"
+    assert run_cli(monkeypatch, capsys, "collect", "--task", "rendezvous", "--n-agents", "3", "--expert", "scripted",
+                   "--episodes", "4", "--out", str(src), "--set", "task.params={max_steps: 20}")[0] == 0
+    table = pq.read_table(src)
+    s = table.column("next_state").combine_chunks().to_numpy_ndarray().copy()
+    s[:, :] += 5.0
+    i = table.column_names.index("next_state")
+    table = table.set_column(i, "next_state", pa.FixedShapeTensorArray.from_numpy_ndarray(s))
+    bad = tmp_path / "bad.parquet"
+    pq.write_table(table.replace_schema_metadata({META_KEY: table.schema.metadata[META_KEY]}), bad)
+    assert json.loads(table.schema.metadata[META_KEY])["producer"]["stage"] == "collect"
+    code, _, err = run_cli(monkeypatch, capsys, "augment", "--in", str(bad), "--out", str(tmp_path / "a.parquet"),
+                           "--check", "20")
+    assert code != 0 and "deviate by" in err and not (tmp_path / "a.parquet").exists()
+    code, _, err = run_cli(monkeypatch, capsys, "augment", "--in", str(src), "--out", str(tmp_path / "a.parquet"),
+                           "--check", "20")
+    assert code == 0, err

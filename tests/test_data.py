@@ -262,3 +262,49 @@ def test_meta_json_round_trip():
     assert DemoMeta.from_json(meta.to_json()) == meta
     with pytest.raises(SgfError, match="not valid JSON"):
         DemoMeta.from_json("{")
+
+
+def test_changed_content_fails_its_checksum(demo_file, tmp_path):
+    """One state value changed behind the writer's back (the metadata kept) is refused on read; rows before
+    the changed block still read, since a prefix is verified block by block."""
+    from sgf_cli.data.parquet import CHECK_BLOCK, CHECKSUM_KEY
+
+    task, d, path = demo_file
+    check = pq.ParquetFile(path).metadata.metadata[CHECKSUM_KEY]
+    assert json.loads(check)["block"] == CHECK_BLOCK
+    row = len(d) - 1
+
+    def nudge(table: pa.Table) -> pa.Table:
+        s = table.column("state").combine_chunks().to_numpy_ndarray().copy()
+        s[row, 0] += 1e-3
+        i = table.column_names.index("state")
+        return table.set_column(i, "state", pa.FixedShapeTensorArray.from_numpy_ndarray(s))
+
+    bad = tmp_path / "nudged.parquet"
+    table = nudge(pq.read_table(path))
+    with pq.ParquetWriter(bad, table.schema) as w:
+        w.write_table(table)
+        w.add_key_value_metadata({CHECKSUM_KEY: check})
+    with pytest.raises(SgfError, match="content checksum fails at rows"):
+        read_demos(bad, task)
+    assert len(read_demos(path, task)) == len(d)  # the original still reads
+
+
+def test_flipped_bytes_in_a_data_page_are_caught(tmp_path):
+    """The issue's probe: bytes flipped inside a data page. Whether the decoder notices or not, the read fails."""
+    task = small("rendezvous", n=4)
+    d = demos_of(task, episodes=40)
+    path = tmp_path / "d.parquet"
+    write_demos(path, d)
+    raw = bytearray(path.read_bytes())
+    caught = 0
+    for k, at in enumerate(range(len(raw) // 5, len(raw) // 2, len(raw) // 20)):
+        flipped = bytearray(raw)
+        for i in range(at, at + 64):
+            flipped[i] ^= 0x5A
+        p = tmp_path / f"f{k}.parquet"
+        p.write_bytes(bytes(flipped))
+        with pytest.raises(SgfError, match="corrupt|not a demo file|metadata"):
+            read_demos(p, task)
+        caught += 1
+    assert caught >= 5

@@ -8,6 +8,7 @@ tensors that are views of the Arrow buffers when the rows lie in one row group.
 from __future__ import annotations
 
 import hashlib
+import json
 import warnings
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,11 @@ from sgf_cli.envs import Task
 from sgf_cli.errors import SgfError
 
 ROW_GROUP = 131072
+# The content checksum: sha256 of every CHECK_BLOCK rows, column by column, in the file's key-value metadata.
+# Parquet's own page checksums are optional and were off, so 4000 flipped bytes in a data page changed 51
+# states by up to 21 unnoticed. Blocks, not one digest, so that reading M rows verifies only what it reads.
+CHECK_BLOCK = 4096
+CHECKSUM_KEY = b"sgf:content_sha256"
 _WRITE_OPTS: dict[str, Any] = {"compression": "snappy", "use_dictionary": False,
                                "write_statistics": ["episode", "step", "g", "source"]}
 
@@ -100,6 +106,46 @@ def _check_finite(name: str, x: torch.Tensor) -> None:
         raise SgfError(f"demos: column {name} holds {what} (row {row})")
 
 
+class _Blocks:
+    """Digests of consecutive CHECK_BLOCK-row blocks of a table fed in order, however it is batched."""
+
+    def __init__(self) -> None:
+        self.digests: list[str] = []
+        self._h: dict[str, Any] | None = None
+        self._n = 0
+
+    def add(self, table: pa.Table) -> None:
+        cols = {n: _column_numpy(table.column(n)) for n in table.column_names}
+        start = 0
+        while start < table.num_rows:
+            if self._h is None:
+                self._h = {n: hashlib.sha256() for n in cols}
+            take = min(CHECK_BLOCK - self._n, table.num_rows - start)
+            for n, x in cols.items():
+                seg = x[start:start + take]
+                if seg.dtype == object:  # strings: their text, not the pointers
+                    self._h[n].update(b"".join(str(v).encode() + b"\0" for v in seg))
+                else:
+                    self._h[n].update(np.ascontiguousarray(seg).tobytes())
+            self._n += take
+            start += take
+            if self._n == CHECK_BLOCK:
+                self._seal()
+
+    def _seal(self) -> None:
+        assert self._h is not None
+        h = hashlib.sha256()
+        for n in sorted(self._h):
+            h.update(n.encode() + b"\0" + self._h[n].digest())
+        self.digests.append(h.hexdigest()[:32])
+        self._h, self._n = None, 0
+
+    def finish(self) -> list[str]:
+        if self._n:
+            self._seal()
+        return self.digests
+
+
 class DemoWriter:
     """Streams Demos batches into one file; the metadata is fixed when the file is opened and the
     row count is checked against it on close (a file never claims rows it does not hold)."""
@@ -107,6 +153,7 @@ class DemoWriter:
     def __init__(self, path: str | Path, meta: DemoMeta, row_group_size: int = ROW_GROUP):
         self.path, self.meta, self.row_group_size = Path(path), meta, row_group_size
         self._writer: pq.ParquetWriter | None = None
+        self._blocks = _Blocks()
         self.rows = 0
 
     def write(self, demos: Demos) -> None:
@@ -118,11 +165,14 @@ class DemoWriter:
         elif not table.schema.equals(self._writer.schema, check_metadata=False):
             raise SgfError("demos: a batch's columns differ from the file's")
         self._writer.write_table(table, row_group_size=self.row_group_size)
+        self._blocks.add(table)
         self.rows += table.num_rows
 
     def close(self) -> None:
         if self._writer is None:
             raise SgfError("demos: nothing was written")
+        check = {"block": CHECK_BLOCK, "sha256": self._blocks.finish()}
+        self._writer.add_key_value_metadata({CHECKSUM_KEY: json.dumps(check)})
         self._writer.close()
         if self.rows != self.meta.rows:
             raise SgfError(f"demos: wrote {self.rows} rows, the metadata says {self.meta.rows}")
@@ -260,17 +310,34 @@ def _stop_row(pf: pq.ParquetFile, meta: DemoMeta, transitions: int | None, episo
 
 
 def _read_prefix(pf: pq.ParquetFile, stop: int, path: str | Path) -> pa.Table:
-    """Rows [0, stop), decoding no further than needed (a few rows of a big file cost a few pages)."""
+    """Rows [0, stop), decoding no further than needed (a few rows of a big file cost a few pages), checked
+    against the content checksum (read to the end of the last block touched, then cut)."""
+    raw = (pf.metadata.metadata or {}).get(CHECKSUM_KEY)
+    check = json.loads(raw) if raw else None  # files written before the checksum have none
+    end = stop
+    if check:
+        block = int(check["block"])
+        end = min(pf.metadata.num_rows, -(-stop // block) * block)
     batches, rows = [], 0
     try:
-        for batch in pf.iter_batches(batch_size=max(stop, 1), use_threads=True):
-            batches.append(batch.slice(0, stop - rows))
+        for batch in pf.iter_batches(batch_size=max(end, 1), use_threads=True):
+            batches.append(batch.slice(0, end - rows))
             rows += batches[-1].num_rows
-            if rows >= stop:
+            if rows >= end:
                 break
     except (pa.ArrowException, OSError) as e:
         raise SgfError(f"demos: {path} is corrupt ({_first_line(e)})") from None
-    return pa.Table.from_batches(batches, schema=pf.schema_arrow)
+    table = pa.Table.from_batches(batches, schema=pf.schema_arrow)
+    if check:
+        blocks = _Blocks()
+        blocks.add(table)
+        got, want = blocks.finish(), check["sha256"][: -(-end // int(check["block"])) if end else 0]
+        bad = next((i for i, (a, b) in enumerate(zip(got, want, strict=False)) if a != b), None)
+        if bad is not None or len(got) != len(want):
+            first = (bad if bad is not None else min(len(got), len(want))) * int(check["block"])
+            raise SgfError(f"demos: {path} is corrupt: its content checksum fails at rows {first}-"
+                           f"{first + int(check['block']) - 1} (the file changed after it was written)")
+    return table.slice(0, stop)
 
 
 def _column_numpy(col: pa.ChunkedArray) -> np.ndarray:

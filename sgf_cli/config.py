@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -132,6 +133,17 @@ class DeployConfig:
     pose_wait: float = 3.0  # s to wait for every robot's first pose
     connect_timeout: float = 5.0
     seed: int = 0  # the sim backend's start poses and noise; the random policy
+
+    def __post_init__(self) -> None:
+        from urllib.parse import urlparse
+
+        try:
+            u = urlparse(self.url)
+            ok = u.scheme in ("ws", "wss") and bool(u.hostname) and (u.port is None or u.port > 0)
+        except ValueError:
+            ok = False
+        if not ok:
+            raise SgfError(f"deploy.url: expected ws://HOST:PORT (or wss://), got {self.url!r}")
 
 
 ALGOS = ("ma-gail", "ma-airl")
@@ -282,7 +294,10 @@ def read_params(path: str | Path | None) -> dict[str, Any]:
     p = Path(path)
     if not p.is_file():
         raise SgfError(f"params: no such file {str(p)!r}")
-    key = p.read_text()
+    try:
+        key = p.read_text()
+    except UnicodeDecodeError:
+        raise SgfError(f"params: {p} is not a text file (not UTF-8)") from None
     if key not in _PARSED:
         try:
             data = yaml.safe_load(key) or {}
@@ -381,6 +396,8 @@ def _coerce(key: str, hint: Any, value: Any) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise SgfError(f"{key}: expected a number, got {value!r}")
+        if not math.isfinite(value):  # lr=.inf stopped training later with an error blaming the learning rates
+            raise SgfError(f"{key}: expected a finite number, got {value!r}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
@@ -398,10 +415,17 @@ def _coerce(key: str, hint: Any, value: Any) -> Any:
     return value
 
 
+MAX_AGENTS = 1000  # N^2 pairwise terms: 1000 agents are 11 MiB a world, 10000 would be 1.1 GiB
+
+
 def make_task(cfg: TaskConfig):
     """The task a TaskConfig names (the config layer's one bridge to the library)."""
     from sgf_cli.envs import TaskParamError, get_task
 
+    if cfg.n_agents > MAX_AGENTS:
+        per_world = cfg.n_agents**2 * 12 / 2**30  # the pairwise offsets and distances every step makes
+        raise SgfError(f"task.n_agents: {cfg.n_agents} agents need ~{per_world:.1f} GiB of pairwise distances "
+                       f"per world per step; at most {MAX_AGENTS} are supported")
     try:
         return get_task(cfg.name, n_agents=cfg.n_agents, **cfg.params)
     except TaskParamError as e:

@@ -90,3 +90,29 @@ def test_set_overrides_any_key_and_checks_it():
         config.load(config.GridConfig, "grid", PARAMS, ["train.n_demo=3"])
     with pytest.raises(SgfError, match="--set: unknown section 'trian'"):
         config.load(config.GridConfig, "grid", PARAMS, ["trian.n_demos=3"])
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["train", "--set", "train.lr=.inf"], "train.lr: expected a finite number, got inf"),
+    (["train", "--set", "train.entropy_coef=.nan"], "train.entropy_coef: expected a finite number, got nan"),
+    (["rollout", "--n-agents", "10000"], "task.n_agents: 10000 agents need ~1.1 GiB"),
+])
+def test_values_that_would_fail_late_are_refused_up_front(args, message, monkeypatch, capsys, tmp_path):
+    from tests.cli_support import run_cli
+
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(monkeypatch, capsys, *args, "--task", "rendezvous")
+    assert code != 0 and message in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_binary_params_file_and_a_bad_url_are_one_line(monkeypatch, capsys, tmp_path):
+    from tests.cli_support import run_cli
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "params.yaml").write_bytes(bytes(range(256)))
+    code, _, err = run_cli(monkeypatch, capsys, "rollout", "--task", "rendezvous")
+    assert code != 0 and "not a text file" in err and len(err.strip().splitlines()) == 1
+    (tmp_path / "params.yaml").unlink()
+    for url in ("not a url", "http://host:9090", "ws://:9090"):
+        code, _, err = run_cli(monkeypatch, capsys, "deploy", "--url", url, "--duration", "1")
+        assert code != 0 and "deploy.url: expected ws://HOST:PORT" in err, (url, err)

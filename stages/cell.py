@@ -350,3 +350,8 @@ def run_cell(job: CellJob) -> dict[str, Any]:
 def clear_cell(cell: Cell) -> None:
     """Remove a half-written or stale cell before it is redone."""
     shutil.rmtree(cell.dir, ignore_errors=True)
+
+
+def clear_team(team: Team) -> None:
+    """Remove a stale team before it is remade (its folders may predate the output markers)."""
+    shutil.rmtree(team.dir, ignore_errors=True)

@@ -38,7 +38,18 @@ from tqdm import tqdm
 
 from sgf_cli.config import SweepConfig
 from sgf_cli.errors import SgfError
-from stages.cell import Cell, CellJob, TeamJob, cell_job, cell_state, clear_cell, expand, team_complete, team_job
+from stages.cell import (
+    Cell,
+    CellJob,
+    TeamJob,
+    cell_job,
+    cell_state,
+    clear_cell,
+    clear_team,
+    expand,
+    team_complete,
+    team_job,
+)
 
 WORKER_ENV = {"TQDM_MININTERVAL": "15"}  # cells' own bars go to their logs: a line every 15 s is plenty
 
@@ -307,6 +318,8 @@ def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig
     threads = cfg.threads
     for j in todo:
         clear_cell(j.cell)
+    for t in tjobs:
+        clear_team(t.team)
     backend = _Local(jobs, threads) if cfg.backend == "local" else _Ray(cfg.address, jobs, threads)
     waiting: dict[Any, list[CellJob]] = {}  # team -> its cells
     for j in todo:

@@ -181,3 +181,11 @@ def test_a_team_made_with_other_configs_is_remade(tmp_path, monkeypatch):
     assert not team_complete(job) and team_complete(sweep.team_job(job.team, params))
     (project / "data/grid/teams/rendezvous-n3/team.json").unlink()  # made by hand or by DVC: not known
     assert not team_complete(sweep.team_job(job.team, params))
+    (project / job.team.expert / ".sgf-output").unlink()  # and by an sgf older than the output markers
+    res = sweep.run(params, ["collect.episodes=4"], SweepConfig(jobs=1))
+    assert not res.failed and res.done == ["team data/grid/rendezvous-n3", f"cell data/grid/{_cell_id()}"]
+    assert team_complete(job)
+
+
+def _cell_id() -> str:
+    return Cell("data/grid", "rendezvous", 3, 20, "ma-gail", "none", 0).id

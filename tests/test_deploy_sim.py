@@ -172,3 +172,13 @@ def test_a_non_finite_command_never_reaches_a_robot(when):
     c = np.array(truth["commands"]).reshape(-1, 5)
     assert np.isfinite(c).all() and len(c) > 0
     assert np.all(np.array(truth["final_commands"]) == 0.0)
+
+
+def test_a_persistent_pose_jump_is_a_fault_not_a_new_truth():
+    """jump:limo2 (+0.5 m for good): the jumped pose used to be accepted after 0.2 s, with no event, and the
+    safety filter worked on a pose 0.5 m wrong. Now limo2 is stopped, with an event, and the run ends."""
+    ctl, res, truth, _ = _run(faults=("jump:limo2@3",), duration=8.0)
+    stops = [e for e in res.events if e.get("kind") == "stop" and e.get("robot") == "limo2"]
+    assert stops and "more than the robot can drive" in stops[0]["reason"]
+    assert not res.completed and "limo2" in res.reason
+    assert not truth["exits"] and not truth["collisions"]

@@ -113,7 +113,8 @@ class FleetView:
         self.commanded = backend.commanded.copy()
         self.diff = np.array([rb.drive == "differential" for rb in config.robots]) & self.commanded
         lim = config.limits
-        self.watchdog = Watchdog(r, lim.pose_timeout, lim.max_jump_speed, lim.max_yaw_rate, self.commanded.copy())
+        self.watchdog = Watchdog(r, lim.pose_timeout, lim.max_jump_speed, lim.max_yaw_rate, self.commanded.copy(),
+                                 lim.max_speed)
         self.vfilter = VelocityFilter(r, config.velocity_filter)
         self.period = 1.0 / config.rate
         self.events: list[dict] = []

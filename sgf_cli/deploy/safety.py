@@ -59,6 +59,9 @@ def clamp_twist(cmd: np.ndarray, max_linear: float, max_angular: float) -> np.nd
     return out
 
 
+JUMP_MARGIN = 0.05  # m of mocap noise and latency allowed beyond the distance a robot can drive
+
+
 @dataclass
 class Watchdog:
     """Per robot: the last accepted pose and when its stamp last advanced (on the loop's clock).
@@ -74,6 +77,7 @@ class Watchdog:
     max_jump_speed: float
     max_yaw_rate: float
     commanded: np.ndarray | None = None  # [n] bool; None: all
+    max_speed: float = math.inf  # m/s a commanded robot can go: a pose further than that allows is a fault
 
     def __post_init__(self) -> None:
         if self.commanded is None:
@@ -119,6 +123,10 @@ class Watchdog:
             return f"pose jumped {jump:.2f} m in {dt:.3f} s"
         if not commanded:
             return ""
+        # A jump that persists (a marker re-assigned, a rigid body re-defined) would pass the glitch rate once
+        # enough time went by; it must not pass what the robot can drive, so it stays a fault.
+        if jump > 1.5 * self.max_speed * dt + JUMP_MARGIN:
+            return f"pose moved {jump:.2f} m in {dt:.3f} s, more than the robot can drive"
         turn = abs(float(wrap(pose.yaw - last.yaw)))
         if turn / dt > self.max_yaw_rate:
             return f"yaw jumped {math.degrees(turn):.0f} deg in {dt:.3f} s"

@@ -115,6 +115,7 @@ deploy:
   heading_test: true                  # preflight nudge of every robot (armed or loopback only)
   pose_wait: 3.0                      # s to wait for every robot's first pose
   connect_timeout: 5.0
+  stop_timeout: 30.0                  # s to keep reconnecting and sending the final zeros until they are confirmed
   seed: 0                             # the sim backend's start poses and noise; the random policy
 
 # The small default grid (dvc.yaml stages grid_*, outputs under data/grid): every combination of

@@ -132,6 +132,7 @@ class DeployConfig:
     heading_test: bool = True  # preflight nudge of every robot (armed or loopback only)
     pose_wait: float = 3.0  # s to wait for every robot's first pose
     connect_timeout: float = 5.0
+    stop_timeout: float = 30.0  # s to keep reconnecting and sending the final zeros until they are confirmed
     seed: int = 0  # the sim backend's start poses and noise; the random policy
 
     def __post_init__(self) -> None:

@@ -185,7 +185,13 @@ def _run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: Path, faults
     if not armed:
         typer.echo(f"dry run: not armed, publishing zero commands to {cfg.url} (add --arm to move the robots)",
                    err=True)
-    opts = DeployOptions(duration=cfg.duration, armed=armed, heading_test=cfg.heading_test, pose_wait=cfg.pose_wait)
+    elif cfg.backend != "sim" and fleet.cmd_timeout == 0:
+        typer.echo("deploy: warning: the fleet config says the bases have no command timeout (cmd_timeout: 0): "
+                   "if sgf is killed, the robots keep their last command", err=True)
+    if not cfg.stop_timeout > 0:
+        raise SgfError(f"deploy.stop_timeout: must be positive, got {cfg.stop_timeout}")
+    opts = DeployOptions(duration=cfg.duration, armed=armed, heading_test=cfg.heading_test, pose_wait=cfg.pose_wait,
+                         stop_timeout=cfg.stop_timeout)
     try:
         ctl = Controller(task, fleet, backend, decide, opts, policy_name=info["policy"])
     except DeployAbort as e:
@@ -220,6 +226,12 @@ def _run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: Path, faults
             _summary(metrics, out)
     finally:
         signal.signal(signal.SIGTERM, previous)
+    if not result.stopped_confirmed:
+        typer.secho(f"deploy: WARNING: the final zero commands were NOT confirmed within {cfg.stop_timeout:g} s: "
+                    f"{', '.join(r.name for r in fleet.robots if r.role != 'evader')} may still be driving on their "
+                    "last command. Stop them by hand; a base-side command timeout (cmd_vel watchdog, see the "
+                    "fleet config's cmd_timeout) is the only protection when sgf cannot reach them.", err=True,
+                    fg="red", bold=True)
     if result.interrupted:
         raise SystemExit(143 if result.interrupted == "SIGTERM" else 130)
     if not result.completed:

@@ -77,3 +77,20 @@ def test_socket_loss_aborts_and_the_zeros_follow(tmp_path, export):
     for c in commands_by_robot(truth).values():
         assert c[-1, 0] >= t_back and np.all(c[-1, 1:] == 0.0)
     assert np.all(np.array(truth["final_commands"]) == 0.0)
+
+
+def test_a_long_socket_loss_still_ends_with_every_robot_at_zero(tmp_path, export):
+    """socket-loss for 3.5 s, longer than the old 2 s stop bound that left five robots driving at up to
+    0.22 m/s: deploy keeps reconnecting and sending zeros until they are confirmed. The stand-in's ground
+    truth (an independent record of what each robot received) ends with zeros for every robot."""
+    standin = Standin(tmp_path, "--robots", "5", "--seed", "2", "--fault", "socket-loss@2.5-6.0")
+    try:
+        rc, err = _deploy(tmp_path, standin.url, export, 8)
+        truth = standin.stop()
+    finally:
+        standin.kill()
+    assert rc == 2 and "connection to the fleet lost" in err and "NOT confirmed" not in err
+    t_back = truth["t_first_command"] + 6.0
+    for c in commands_by_robot(truth).values():
+        assert c[-1, 0] >= t_back and np.all(c[-1, 1:] == 0.0)
+    assert np.all(np.array(truth["final_commands"]) == 0.0)

@@ -55,6 +55,10 @@ class FleetConfig:
     rate: float = 20.0  # Hz, command rate
     velocity_filter: float = 0.1  # s, time constant of the low-pass on differenced positions
     estop_topic: str = "/sgf/estop"  # std_msgs/Bool; true stops every robot and ends the run
+    # s: the command timeout to set on each robot's base driver (its cmd_vel watchdog: no command for this
+    # long, it stops). sgf cannot set it; it is the only protection when sgf dies (SIGKILL) or loses the
+    # socket for good. 0 (the default): the bases have none, as limo_base has none (deploy then warns).
+    cmd_timeout: float = 0.0
     frame_id: str = "world"
     limits: Limits = field(default_factory=Limits)
 
@@ -77,12 +81,14 @@ class FleetConfig:
         shared = sorted({t for t in topics if topics.count(t) > 1})
         if shared:
             raise FleetConfigError(f"robots: two robots share the topic {shared[0]} (each needs its own)")
-        for key in ("half", "rate", "velocity_filter", "scale", "offset"):
+        for key in ("half", "rate", "velocity_filter", "scale", "offset", "cmd_timeout"):
             if not math.isfinite(getattr(self, key)):
                 raise FleetConfigError(f"{key}: must be a finite number, got {getattr(self, key)!r}")
         for key in ("half", "rate", "velocity_filter"):
             if not getattr(self, key) > 0:
                 raise FleetConfigError(f"{key}: must be positive, got {getattr(self, key)!r}")
+        if self.cmd_timeout < 0:
+            raise FleetConfigError(f"cmd_timeout: must not be negative (0: none), got {self.cmd_timeout}")
         if self.scale < 0 or self.offset < 0:
             raise FleetConfigError("scale and offset: must not be negative")
         if any(r.drive == "differential" for r in self.robots) and not self.offset > 0:

@@ -44,7 +44,8 @@ class DeployOptions:
     nudge_speed: float = 0.08  # m/s
     nudge_time: float = 0.5  # s
     pose_wait: float = 3.0  # s for every robot's first pose
-    stop_timeout: float = 2.0  # s to deliver the final zeros (reconnecting if needed)
+    stop_timeout: float = 30.0  # s to deliver the final zeros, reconnecting as often as needed (2 s left a
+    # fleet driving through a 4 s socket loss: the base keeps its last command unless its watchdog stops it)
 
 
 @dataclass

@@ -116,19 +116,24 @@ class RosbridgeFleet(Fleet):
         if not self._cmd:
             return True
         deadline = time.monotonic() + timeout
-        reconnected = not self.connected()
-        while not self.connected() and time.monotonic() < deadline:
-            time.sleep(0.02)
-        if not self.connected():
-            return False
-        # After a reconnect a fresh ROS publisher needs a moment before subscribers hear it: keep repeating.
-        repeat_until = time.monotonic() + (0.5 if reconnected else 0.0)
-        for k in range(100):
-            self.publish(self.zero())
-            if k >= 2 and time.monotonic() >= repeat_until:
-                break
-            time.sleep(0.02)
-        return self._round_trip(max(0.2, deadline - time.monotonic()))
+        while time.monotonic() < deadline:  # until a round trip proves the zeros arrived, or the bound
+            reconnected = not self.connected()
+            while not self.connected() and time.monotonic() < deadline:
+                time.sleep(0.02)
+            if not self.connected():
+                return False
+            # After a reconnect a fresh ROS publisher needs a moment before subscribers hear it: keep repeating.
+            repeat_until = time.monotonic() + (0.5 if reconnected else 0.0)
+            with contextlib.suppress(Exception):  # the socket may drop again mid-way: go round
+                for k in range(100):
+                    self.publish(self.zero())
+                    if k >= 2 and time.monotonic() >= repeat_until:
+                        break
+                    time.sleep(0.02)
+                if self._round_trip(min(2.0, max(0.2, deadline - time.monotonic()))):
+                    return True
+            time.sleep(0.05)
+        return False
 
     def _round_trip(self, timeout: float) -> bool:
         import roslibpy

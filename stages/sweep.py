@@ -236,6 +236,10 @@ class _Ray:
             if address:
                 ray.init(address=address, **kwargs)
             else:
+                # Ray's gcs_server and raylet listen on every interface whatever the node address (seen with
+                # ss -ltnp, Ray 2.x, _node_ip_address=127.0.0.1): say so rather than imply it is local only.
+                typer.echo("sweep: warning: a local Ray listens on every network interface, without "
+                           "authentication; use it on a trusted network (or behind a firewall)", err=True)
                 ray.init(num_cpus=(jobs * threads) or None, **kwargs)
         self.fn = ray.remote(num_cpus=threads, max_retries=0)(_remote_job)
         self._inputs: dict[Any, Any] = {}

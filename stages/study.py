@@ -13,12 +13,12 @@ from typing import Any
 
 import typer
 
-from sgf_cli.config import StudyConfig
+from sgf_cli.config import ReportConfig, StudyConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import study as st
-from sgf_cli.evaluation.report import method_label
+from sgf_cli.evaluation.report import method_label, read_paper
 from stages.io import atomic_dir, claim
-from stages.report import find_metrics
+from stages.report import find_metrics, paper_text
 
 REMAKE = ("sgf sweep --study   # runs what is missing; complete cells are skipped\n"
           "sgf study --out {out}")
@@ -37,6 +37,7 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
         raise SgfError(f"study: no cells of tasks {cfg.tasks} at N = {cfg.agents} under "
                        f"{', '.join(map(str, inputs))} (run `sgf sweep --study` first)")
     fam = st.family(runs, cfg.confirm)
+    paper = read_paper(paper_text(ReportConfig()))
     teams = sorted({(m["task"], m["n_agents"]) for m in runs}, key=lambda k: (cfg.tasks.index(k[0]), k[1]))
     summary: dict[str, Any] = {"cells": len(runs), "teams": [], "tests": [], "test": st.TEST_NAME}
     import matplotlib.pyplot as plt
@@ -51,7 +52,7 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
             fig.savefig(tmp / f"{name}.png", dpi=120)
             plt.close(fig)
             (tmp / f"{name}.md").write_text(st.task_markdown(runs, task, n, fam, f"{name}.png",
-                                                             REMAKE.format(out=out)))
+                                                             REMAKE.format(out=out), paper))
             index.append(f"## [{task}, N = {n}]({name}.md)\n")
             index.append(st.efficiency_table(cs))
             summary["teams"].append({"task": task, "n_agents": n, "methods": [

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from sgf_cli.evaluation.report import ALGOS, VARIANTS, Comparison, Family, compare_family, method_label
+from sgf_cli.evaluation.report import ALGOS, VARIANTS, Comparison, Family, PaperValue, compare_family, method_label
 from sgf_cli.evaluation.stats import TEST_NAME, iqm, iqm_ci
 
 THRESHOLD = 0.9  # of the expert's normalised score (1.0)
@@ -125,7 +125,16 @@ def _f(x: float, digits: int = 2) -> str:
     return "—" if math.isnan(x) else f"{x:.{digits}f}"
 
 
-def score_table(cs: Mapping[Method, list[Point]]) -> str:
+def _paper_return(paper: Sequence[PaperValue], task: str, n: int, d: int, a: str, v: str) -> str:
+    want = (task, n, d, a, v, "return")
+    hit = [p for p in paper if (p.task, p.n_agents, p.demos, p.algo, p.variant, p.metric) == want]
+    if not hit:
+        return "—"
+    return f"{hit[0].mean:.1f}" + (f" ± {hit[0].std:.1f}" if hit[0].std is not None else "")
+
+
+def score_table(cs: Mapping[Method, list[Point]], paper: Sequence[PaperValue] = (), task: str = "",
+                n_agents: int = 0) -> str:
     from sgf_cli.evaluation.report import markdown_table
 
     rows = []
@@ -133,9 +142,10 @@ def score_table(cs: Mapping[Method, list[Point]]) -> str:
         for p in pts:
             ret = f"{np.mean(p.returns):.1f}" if p.returns else "—"
             rows.append([method_label(a, v), p.demos, len(p.scores), f"{_f(p.iqm)} [{_f(p.ci[0])}, {_f(p.ci[1])}]",
-                         ", ".join(f"{x:.2f}" for x in p.scores), ret, _f(p.rho), _f(p.train_s, 0)])
+                         ", ".join(f"{x:.2f}" for x in p.scores), ret,
+                         _paper_return(paper, task, n_agents, p.demos, a, v), _f(p.rho), _f(p.train_s, 0)])
     header = ["method", "M", "seeds", "normalised score: IQM [95% CI]", "per seed", "true return (mean)",
-              "reward ρ (IQM)", "train s / cell"]
+              "true return (paper)", "reward ρ (IQM)", "train s / cell"]
     return markdown_table(header, rows)
 
 
@@ -195,7 +205,7 @@ def figure(cs: Mapping[Method, list[Point]], task: str, n_agents: int):
 
 
 def task_markdown(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int, fam: Mapping[tuple, Comparison],
-                  figure_name: str, remake: str) -> str:
+                  figure_name: str, remake: str, paper: Sequence[PaperValue] = ()) -> str:
     cs = curves(runs, task, n_agents)
     seeds = sorted({m["seed"] for m in runs if m.get("task") == task and m.get("n_agents") == n_agents})
     n_tests = sum(1 for c in fam.values() if c.holds is not None)
@@ -212,7 +222,7 @@ def task_markdown(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int, f
         "bootstrap CI.\n",
         verdict_table(fam, task, n_agents),
         "\n## Every point\n",
-        score_table(cs),
+        score_table(cs, paper, task, n_agents),
         "\n## Remake\n",
         f"```sh\n{remake}\n```\n",
     ])

@@ -169,7 +169,8 @@ def run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: str | Path, f
         force: bool = False) -> dict:
     """The run log's folder is claimed (checked writable, locked) before anything connects or moves.
     force: replace an --out folder sgf did not write."""
-    inputs = () if policy in ("scripted", "random") else (policy,)
+    inputs = (() if policy in ("scripted", "random") else (policy,)) + ((cfg.config,) if Path(cfg.config).is_file()
+                                                                        else ())
     with claim(out, inputs, force=force):
         return _run(task_cfg, cfg, policy, Path(out), faults, force)
 

@@ -24,8 +24,8 @@ from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import disc_from_payload
 from sgf_cli.marl.mappo import actor_policy
 from sgf_cli.marl.policy import load_policy_file, read_torch_file
-from stages.io import atomic_dir, claim, write_json
-from stages.policies import check_task, load_policy
+from stages.io import atomic_dir, check_out, claim, write_json
+from stages.policies import check_task, is_builtin, load_policy
 
 
 def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out: str | Path,
@@ -39,7 +39,6 @@ def _check_recorded_expert(spec: str, info: dict, task) -> None:
     """The expert the score is normalised by must be the one that made the demos: its path is relative to
     where collect ran, and whatever sits there now scored 1.000 against itself."""
     from stages.collect import expert_hash
-    from stages.policies import is_builtin
 
     want = (info.get("demos_file") or {}).get("producer", {}).get("expert_sha256")
     if want is None or is_builtin(spec, task):
@@ -76,6 +75,8 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
 
     learned_pol = actor_policy(actor)
     expert_spec = cfg.expert or info.get("expert") or "scripted"
+    if not is_builtin(expert_spec, task):  # the expert is an input too: --out must not be or hold it
+        check_out(out, (model, expert_spec), force=force)
     if not cfg.expert:
         _check_recorded_expert(expert_spec, info, task)
     expert_pol = load_policy(expert_spec, task, seed=cfg.seed + 1)

@@ -93,6 +93,8 @@ def check_out(out: str | Path, inputs: tuple[str | Path, ...] = (), *, folder: b
     one of its inputs or a folder holding one, a file where a folder goes (or the reverse), and, unless
     `force`, a non-empty folder sgf did not write. Raises SgfError naming it; touches nothing."""
     out = Path(out)
+    if out.is_symlink():
+        raise SgfError(f"out: {out} is a symbolic link; name the folder itself")
     where = out.resolve()
     here = Path.cwd().resolve()
     if where == here or where in here.parents:
@@ -131,7 +133,11 @@ def claim(out: str | Path, inputs: tuple[str | Path, ...] = (), *, folder: bool 
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
             raise SgfError(f"out: {out} is being written by another sgf run (pid {holder}); wait for it, or "
                            "name another output") from None
-        if os.fstat(fd).st_ino != os.stat(lock).st_ino:  # the holder finished and removed it as we opened it
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+        except FileNotFoundError:
+            same = False
+        if not same:  # the holder finished and removed it as we opened it
             raise SgfError(f"out: {out} was being written by another sgf run just now; run again")
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)

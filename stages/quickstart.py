@@ -120,20 +120,21 @@ def main() -> None:
     for variant in ("none", "sad"):
         cell = Cell(GRID_ROOT, team.task, team.n_agents, grid.demos[0], "ma-airl", variant, grid.seeds[0])
         exports[variant] = OUT / "export" / variant
-        export.run(config.load(config.ExportConfig, "export", params), str(cell.model), exports[variant])
+        # force: data/quickstart is the quickstart's own (folders from before the output markers included)
+        export.run(config.load(config.ExportConfig, "export", params), str(cell.model), exports[variant], force=True)
 
     _say("3/4  deploy each on the stand-in fleet (5 simulated Limos over rosbridge on 127.0.0.1)   "
          "[sgf standin, sgf deploy]")
     for variant, folder in exports.items():  # a process each: roslibpy's reactor runs once per process
         with standin(5, OUT / "standin" / f"{variant}.json") as url:
             cmd = ["deploy", "--params", str(params), "--url", url, "--policy", str(folder), "--out",
-                   str(OUT / "deploy" / variant)]
+                   str(OUT / "deploy" / variant), "--force"]
             typer.echo(f"     sgf {' '.join(cmd)}")
             if subprocess.run([*SGF, *cmd], env=_env()).returncode != 0:
                 raise SgfError(f"quickstart: sgf deploy of {folder} failed (see above)")
 
     _say("4/4  the paper's tables from the grid and the deploy runs   [sgf report]")
-    report.run(config.ReportConfig(), [Path(GRID_ROOT) / "cells", OUT / "deploy"], OUT / "report")
+    report.run(config.ReportConfig(), [Path(GRID_ROOT) / "cells", OUT / "deploy"], OUT / "report", force=True)
     typer.echo("")
     typer.echo((OUT / "report" / "main.md").read_text())
     typer.echo((OUT / "report" / "real.md").read_text())

@@ -32,7 +32,8 @@ def run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool = False) ->
 
 def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[str, Any]:
     runs, _ = find_metrics(inputs)
-    runs = [m for m in runs if m["task"] in cfg.tasks and m["n_agents"] in cfg.agents]
+    runs = [m for m in runs if m["task"] in cfg.tasks and m["n_agents"] in cfg.agents and m["seed"] in cfg.seeds
+            and m["demos"] in cfg.demos and m["algo"] in cfg.algos and m["variant"] in cfg.variants]
     if not runs:
         raise SgfError(f"study: no cells of tasks {cfg.tasks} at N = {cfg.agents} under "
                        f"{', '.join(map(str, inputs))} (run `sgf sweep --study` first)")

@@ -150,8 +150,8 @@ def test_fleet_must_match_the_task():
         Controller(task, cfg5, SimFleet(cfg5, FleetSim(cfg5)), scripted(task))
 
 
-@pytest.mark.parametrize("when", [0, 40])
-def test_a_non_finite_command_never_reaches_a_robot(when):
+@pytest.mark.parametrize(("when", "armed"), [(0, True), (40, True), (40, False)])
+def test_a_non_finite_command_never_reaches_a_robot(when, armed):
     """A policy that turns NaN (an export fine at batch 8, NaN at batch 1 did this) stops the run at the last
     gate: no NaN is published, every robot gets zeros, and the run reports why."""
     task = _task("rendezvous", 5)
@@ -166,7 +166,7 @@ def test_a_non_finite_command_never_reaches_a_robot(when):
         a = np.asarray(law(vec, obs), dtype=float)
         return a * np.nan if len(calls) > when else a
 
-    res = Controller(task, cfg, fleet, goes_nan, DeployOptions(duration=12.0)).execute()
+    res = Controller(task, cfg, fleet, goes_nan, DeployOptions(duration=12.0, armed=armed)).execute()
     truth = sim.ground_truth()
     assert not res.completed and "non-finite command" in res.reason
     c = np.array(truth["commands"]).reshape(-1, 5)

@@ -167,3 +167,24 @@ def test_check_out_allows_an_output_beside_or_below_an_input(tmp_path):
     (tmp_path / "cell" / "model").mkdir(parents=True)
     check_out(tmp_path / "cell" / "eval", (tmp_path / "cell" / "model",))
     check_out(tmp_path / "cell" / "model" / "eval", (tmp_path / "cell" / "model",))
+
+
+def test_a_symlinked_output_is_refused(tmp_path):
+    real = tmp_path / "real"
+    real.mkdir()
+    (tmp_path / "link").symlink_to(real)
+    with pytest.raises(SgfError, match="symbolic link"):
+        check_out(tmp_path / "link")
+
+
+def test_evaluate_never_writes_over_its_expert(user, tmp_path):
+    from sgf_cli.config import TrainExpertConfig
+    from stages import train_expert
+
+    expert = tmp_path / "expert"
+    train_expert.run(TASK, TrainExpertConfig(expert="scripted", eval_episodes=2), expert)
+    before = snapshot(expert)
+    with pytest.raises(SgfError, match="input"):
+        evaluate.run(None, EvaluateConfig(episodes=2, recovery_episodes=1, expert=str(expert)), user / "data/model",
+                     expert, force=True)
+    assert snapshot(expert) == before

@@ -61,7 +61,8 @@ def test_iqm_and_its_ci():
     assert lo <= sst.iqm(x) <= hi
     lo, hi = sst.iqm_ci([0.90, 0.91, 0.92, 0.93, 0.94])
     assert 0.90 <= lo < hi <= 0.94
-    assert sst.iqm_ci([0.5]) == (0.5, 0.5)
+    assert all(math.isnan(v) for v in sst.iqm_ci([0.5]))  # one seed: no interval
+    assert sst.rank_p([1.0] * 5, [0.0] * 5) == pytest.approx(1 / 252)  # ties: still the exact permutation p
 
 
 def test_demos_to_90_and_the_multiplier():

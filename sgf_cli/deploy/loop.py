@@ -115,7 +115,7 @@ class FleetView:
         self.diff = np.array([rb.drive == "differential" for rb in config.robots]) & self.commanded
         lim = config.limits
         self.watchdog = Watchdog(r, lim.pose_timeout, lim.max_jump_speed, lim.max_yaw_rate, self.commanded.copy(),
-                                 lim.max_speed)
+                                 lim.max_speed, lim.brake_time)
         self.vfilter = VelocityFilter(r, config.velocity_filter)
         self.period = 1.0 / config.rate
         self.events: list[dict] = []
@@ -329,7 +329,7 @@ class Controller(FleetView):
         cmd = clamp_twist(to_twist(v, s.theta, self.diff, self.config.offset), lim.max_linear, lim.max_angular)
         cmd[stopped | ~self.commanded] = 0.0
         sent = cmd if self.options.armed else self.backend.zero()
-        bad = ~np.isfinite(np.asarray(sent, dtype=float)).all(-1)
+        bad = ~np.isfinite(np.asarray(cmd, dtype=float)).all(-1)  # what would be sent armed: dry runs catch it too
         if bad.any():  # the last gate: a NaN or inf never reaches a robot
             self.backend.publish(self.backend.zero())
             raise DeployAbort(f"non-finite command for {', '.join(names[i] for i in np.flatnonzero(bad))} "

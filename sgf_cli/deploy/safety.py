@@ -78,6 +78,7 @@ class Watchdog:
     max_yaw_rate: float
     commanded: np.ndarray | None = None  # [n] bool; None: all
     max_speed: float = math.inf  # m/s a commanded robot can go: a pose further than that allows is a fault
+    brake_time: float = 0.0  # s it takes to stop once its poses go stale (it drives on meanwhile)
 
     def __post_init__(self) -> None:
         if self.commanded is None:
@@ -125,7 +126,8 @@ class Watchdog:
             return ""
         # A jump that persists (a marker re-assigned, a rigid body re-defined) would pass the glitch rate once
         # enough time went by; it must not pass what the robot can drive, so it stays a fault.
-        if jump > 1.5 * self.max_speed * dt + JUMP_MARGIN:
+        # It drives at most max_speed until its poses are stale (dt is capped at the timeout), then brakes.
+        if jump > 1.2 * self.max_speed * (dt + self.brake_time / 2) + JUMP_MARGIN:
             return f"pose moved {jump:.2f} m in {dt:.3f} s, more than the robot can drive"
         turn = abs(float(wrap(pose.yaw - last.yaw)))
         if turn / dt > self.max_yaw_rate:

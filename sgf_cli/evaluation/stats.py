@@ -17,7 +17,7 @@ import numpy as np
 
 ALPHA = 0.05
 RESAMPLES = 4000
-TEST_NAME = "one-sided Mann-Whitney U (exact), Holm-corrected"
+TEST_NAME = "one-sided Mann-Whitney U (exact permutation), Holm-corrected"
 
 
 def finite(values: Sequence[float | None]) -> np.ndarray:
@@ -37,9 +37,10 @@ def iqm(values: Sequence[float]) -> float:
 def iqm_ci(values: Sequence[float], level: float = 0.95, seed: int = 0) -> tuple[float, float]:
     """Percentile bootstrap CI of the IQM over seeds (the runs are the one stratum of a cell)."""
     x = finite(values)
-    if x.size < 2 or np.ptp(x) == 0:
-        v = float(x[0]) if x.size else math.nan
-        return v, v
+    if x.size < 2:  # one seed says nothing about the spread
+        return math.nan, math.nan
+    if np.ptp(x) == 0:
+        return float(x[0]), float(x[0])
     from scipy import stats
 
     res = stats.bootstrap((x,), lambda s, axis=-1: stats.trim_mean(s, 0.25, axis=axis), confidence_level=level,
@@ -55,7 +56,10 @@ def rank_p(method: Sequence[float], baseline: Sequence[float], higher_is_better:
     from scipy import stats
 
     alt = "greater" if higher_is_better else "less"
-    return float(stats.mannwhitneyu(a, b, alternative=alt, method="auto").pvalue)
+    # The permutation distribution (exact while the arrangements number at most RESAMPLES * 5): scipy's
+    # "auto" falls back to the normal approximation on ties, which halved p for 5 ones against 5 zeros.
+    method = stats.PermutationMethod(n_resamples=RESAMPLES * 5, rng=np.random.default_rng(0))
+    return float(stats.mannwhitneyu(a, b, alternative=alt, method=method).pvalue)
 
 
 def mean_diff_ci(method: Sequence[float], baseline: Sequence[float], level: float = 0.95,

@@ -12,6 +12,9 @@ offset: 0.1            # m: differential-drive robots are steered by the point t
 rate: 20.0             # Hz: Twist messages per robot per second (the Limo driver has no timeout: we never pause)
 velocity_filter: 0.1   # s: low-pass time constant of the differenced mocap positions
 estop_topic: /sgf/estop  # std_msgs/Bool; true stops every robot and ends the run
+cmd_timeout: 0.0        # s: each base's command timeout (cmd_vel watchdog), the only stop when sgf is killed or
+                        # loses the socket for good. limo_base has none: run e.g. twist_mux (with a topic timeout)
+                        # between sgf and each base, and put its timeout here; 0 makes deploy warn.
 frame_id: world
 limits:
   max_speed: 0.5       # m/s of the control point

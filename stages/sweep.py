@@ -154,7 +154,7 @@ def _remote_job(job: TeamJob | CellJob, inputs: bytes | None, threads: int) -> t
                 with tarfile.open(fileobj=io.BytesIO(inputs), mode="r:gz") as tar:
                     tar.extractall(".", filter="data")
             status, msg = _execute(job)
-            outs = list(job.team.outputs()) if isinstance(job, TeamJob) else [job.cell.dir]
+            outs = [*job.team.outputs(), job.team.stamp] if isinstance(job, TeamJob) else [job.cell.dir]
             return status, msg, _pack([*outs, _log_path(job)])
         finally:
             os.chdir(here)

@@ -434,7 +434,10 @@ def report_markdown(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping
         f"{len(deploys)} deploy runs. Ours: mean ± sample std over seeds (n = runs); the paper: mean ± std "
         "over 5 seeds. 'missing': no run of that cell. A claimed direction 'holds' only at p < 0.05 by the "
         f"{TEST_NAME} over all {tested} comparisons of this report; otherwise it is 'not shown', beside the "
-        "difference of the means (method − baseline, improvement positive) and its 95% bootstrap CI.\n",
+        "difference of the means (method − baseline, improvement positive) and its 95% bootstrap CI. With n "
+        "seeds a side the smallest possible p is 1/C(2n, n) (n = 2: 0.17, 3: 0.05, 5: 0.004), and Holm's "
+        f"first step asks for p < 0.05/{max(tested, 1)}: a large family of few seeds can show nothing, which is "
+        "why the sample-efficiency study (`sgf study`) tests only at its pre-chosen M.\n",
         "## Return against the number of demonstrations (main figure)\n",
         *([f"![main figure]({figure_name})\n"] if figure_name else []),
         main_table(runs, paper, fam),

@@ -308,3 +308,16 @@ def test_flipped_bytes_in_a_data_page_are_caught(tmp_path):
             read_demos(p, task)
         caught += 1
     assert caught >= 5
+
+
+def test_actions_outside_the_box_are_refused_at_load(demo_file, tmp_path):
+    task, d, path = demo_file
+
+    def push(table: pa.Table) -> pa.Table:
+        a = table.column("action").combine_chunks().to_numpy_ndarray().copy()
+        a[7, 0, 1] = 1.5
+        i = table.column_names.index("action")
+        return table.set_column(i, "action", pa.FixedShapeTensorArray.from_numpy_ndarray(a))
+
+    with pytest.raises(SgfError, match=r"column action holds 1.5 \(row 7\), outside every task's action box"):
+        read_demos(rewrite(path, tmp_path / "box.parquet", table_fn=push), task)

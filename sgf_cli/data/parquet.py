@@ -39,6 +39,7 @@ ROW_GROUP = 131072
 # Parquet's own page checksums are optional and were off, so 4000 flipped bytes in a data page changed 51
 # states by up to 21 unnoticed. Blocks, not one digest, so that reading M rows verifies only what it reads.
 CHECK_BLOCK = 4096
+ACTION_BOX = 1.0  # every task clips its actions to [-1, 1]
 CHECKSUM_KEY = b"sgf:content_sha256"
 _WRITE_OPTS: dict[str, Any] = {"compression": "snappy", "use_dictionary": False,
                                "write_statistics": ["episode", "step", "g", "source"]}
@@ -375,6 +376,12 @@ def _to_demos(table: pa.Table, meta: DemoMeta) -> Demos:
     for name in FLOAT_COLUMNS:
         if name in cols and name in sh:
             _check_finite(name, cols[name])
+    if "action" in cols and len(cols["action"]):
+        a = cols["action"].abs().amax(dim=tuple(range(1, cols["action"].dim())))
+        if float(a.max()) > ACTION_BOX + 1e-6:  # collect and record store the clipped action: this is not theirs
+            row = int(a.argmax())
+            raise SgfError(f"demos: column action holds {float(a[row]):.3g} (row {row}), outside every task's action "
+                           f"box [-{ACTION_BOX:g}, {ACTION_BOX:g}]")
     known = set(REQUIRED) | (set(OPTIONAL) if meta.with_obs else set())
     demos = Demos(meta=meta, **{k: v for k, v in cols.items() if k in known},
                   extra={k: v for k, v in cols.items() if k not in known})

@@ -20,8 +20,16 @@ from sgf_cli.evaluation.report import method_label, read_paper
 from stages.io import atomic_dir, claim
 from stages.report import find_metrics, paper_text
 
-REMAKE = ("sgf sweep --study   # runs what is missing; complete cells are skipped\n"
-          "sgf study --out {out}")
+
+def remake(cfg: StudyConfig, out: Path) -> str:
+    """The commands that remake the page: the study's keys that differ from params.yaml's defaults as --set."""
+    import dataclasses
+
+    base = StudyConfig()
+    sets = "".join(f" --set 'study.{f.name}={json.dumps(getattr(cfg, f.name))}'" for f in dataclasses.fields(cfg)
+                   if f.name != "extent" and getattr(cfg, f.name) != getattr(base, f.name))
+    return (f"sgf sweep --study{sets}   # runs what is missing; complete cells are skipped\n"
+            f"sgf study{sets} --out {out}")
 
 
 def run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool = False) -> dict[str, Any]:
@@ -53,7 +61,7 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
             fig.savefig(tmp / f"{name}.png", dpi=120)
             plt.close(fig)
             (tmp / f"{name}.md").write_text(st.task_markdown(runs, task, n, fam, f"{name}.png",
-                                                             REMAKE.format(out=out), paper))
+                                                             remake(cfg, out), paper))
             index.append(f"## [{task}, N = {n}]({name}.md)\n")
             index.append(st.efficiency_table(cs))
             summary["teams"].append({"task": task, "n_agents": n, "methods": [

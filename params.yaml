@@ -162,7 +162,8 @@ study:
   algos: [ma-airl]
   variants: [none, normal, sad]
   seeds: [0, 1, 2, 3, 4]
-  confirm: [100]                      # where the pilot (seeds 100, 101, eval seed 777) found the methods apart
+  confirm: [300]                      # chosen on the pilot (seeds 100, 101, eval seed 777) by a rule fixed
+                                      # beforehand: the M of the largest mean score gap S- minus baseline
   sets: [train_expert.expert=scripted]  # the PD law is the rendezvous expert (MAPPO's equals it: -25.71 vs -25.70)
 
 # sgf report: the paper's tables and main figure from the grid's metrics.

@@ -234,7 +234,7 @@ class StudyConfig:
     algos: list[str] = field(default_factory=lambda: ["ma-airl"])
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
-    confirm: list[int] = field(default_factory=lambda: [100])
+    confirm: list[int] = field(default_factory=lambda: [300])  # chosen on the pilot: see params.yaml
     sets: list[str] = field(default_factory=lambda: ["train_expert.expert=scripted"])
 
     def __post_init__(self) -> None:

@@ -25,20 +25,32 @@ def _deploy(tmp, url, export, duration, name="deploy", *extra):
     return proc.wait(120), err.read_text()
 
 
-def test_frozen_pose_stops_that_robot_within_the_timeout(tmp_path, export):
-    standin = Standin(tmp_path, "--robots", "5", "--seed", "0", "--fault", "freeze:limo2@2.5")
+def _deploy_under(tmp, export, seed: int, fault: str, duration: float) -> tuple[int, str, dict]:
+    """sgf deploy against a stand-in with one fault; (exit code, stderr, the stand-in's ground truth)."""
+    standin = Standin(tmp, "--robots", "5", "--seed", str(seed), "--fault", fault)
     try:
-        rc, err = _deploy(tmp_path, standin.url, export, 8)
+        rc, err = _deploy(tmp, standin.url, export, duration)
         truth = standin.stop()
     finally:
         standin.kill()
-    assert rc == 2 and "limo2" in err and "frozen" in err
-    t_freeze = truth["t_first_command"] + 2.5
+    return rc, err, truth
+
+
+@pytest.mark.parametrize(("kind", "says"), [("freeze", "frozen"), ("drop", "limo2"), ("nan", "limo2"),
+                                          ("jump", "limo2")])
+def test_a_pose_fault_stops_that_robot_within_half_a_second(tmp_path, export, kind, says):
+    """Every per-robot pose fault of the stand-in, through the real bridge: from 0.5 s after the fault (the
+    watchdog timeout, one tick and a transport allowance) the stand-in, an independent listener, hears only
+    zeros for limo2; the run ends with every robot at zero."""
+    rc, err, truth = _deploy_under(tmp_path, export, 0, f"{kind}:limo2@2.5", 8)
+    assert rc == 2 and "limo2" in err and says in err, err
+    t_fault = truth["t_first_command"] + 2.5
     cmds = commands_by_robot(truth)
-    before = cmds[1][cmds[1][:, 0] < t_freeze]
+    before = cmds[1][cmds[1][:, 0] < t_fault]
     assert np.any(before[:, 1:] != 0)  # limo2 was moving
-    # The watchdog timeout, then at most one tick and a generous transport allowance.
-    after = cmds[1][cmds[1][:, 0] > t_freeze + LIM.pose_timeout + 1.0 / RATE + 0.15]
+    bound = LIM.pose_timeout + 1.0 / RATE + 0.15
+    assert bound <= 0.5
+    after = cmds[1][cmds[1][:, 0] > t_fault + bound]
     assert len(after) and np.all(after[:, 1:] == 0.0)
     assert np.all(np.array(truth["final_commands"]) == 0.0)
 
@@ -65,12 +77,7 @@ def test_yaw_flip_fails_the_preflight_and_the_check(tmp_path, export):
 
 
 def test_socket_loss_aborts_and_the_zeros_follow(tmp_path, export):
-    standin = Standin(tmp_path, "--robots", "5", "--seed", "2", "--fault", "socket-loss@2.5-3.0")
-    try:
-        rc, err = _deploy(tmp_path, standin.url, export, 8)
-        truth = standin.stop()
-    finally:
-        standin.kill()
+    rc, err, truth = _deploy_under(tmp_path, export, 2, "socket-loss@2.5-3.0", 8)
     assert rc == 2 and "connection to the fleet lost" in err
     assert truth["dropped_clients"] >= 1
     t_back = truth["t_first_command"] + 3.0
@@ -83,12 +90,7 @@ def test_a_long_socket_loss_still_ends_with_every_robot_at_zero(tmp_path, export
     """socket-loss for 3.5 s, longer than the old 2 s stop bound that left five robots driving at up to
     0.22 m/s: deploy keeps reconnecting and sending zeros until they are confirmed. The stand-in's ground
     truth (an independent record of what each robot received) ends with zeros for every robot."""
-    standin = Standin(tmp_path, "--robots", "5", "--seed", "2", "--fault", "socket-loss@2.5-6.0")
-    try:
-        rc, err = _deploy(tmp_path, standin.url, export, 8)
-        truth = standin.stop()
-    finally:
-        standin.kill()
+    rc, err, truth = _deploy_under(tmp_path, export, 2, "socket-loss@2.5-6.0", 8)
     assert rc == 2 and "connection to the fleet lost" in err and "NOT confirmed" not in err
     t_back = truth["t_first_command"] + 6.0
     for c in commands_by_robot(truth).values():

@@ -147,3 +147,13 @@ def test_sweep_study_runs_only_the_study(tmp_path, monkeypatch, capsys):
     lines = [ln for ln in out.splitlines() if ln.startswith("would run")]
     assert lines and all("docs/results/study" in ln for ln in lines)
     assert sum("cell" in ln for ln in lines) == 3 and "1 teams and 3 cells" in out
+
+
+def test_a_method_there_at_its_smallest_m_gives_bounds():
+    pts = st.curves([{"task": "t", "n_agents": 1, "algo": "ma-airl", "variant": v, "demos": m, "seed": 0,
+                      "normalized_score": s} for v, m, s in (("none", 100, 0.2), ("none", 300, 0.5), ("sad", 100, 0.95),
+                                                             ("sad", 300, 0.97), ("normal", 300, 0.95))], "t", 1)
+    assert st.demos_to_text(pts["ma-airl", "none"]) == "> 300" and st.demos_to_text(pts["ma-airl", "sad"]) == "≤ 100"
+    assert st.demos_to_text(pts["ma-airl", "normal"]) == "≤ 300"
+    m = st.multiplier(pts["ma-airl", "none"], pts["ma-airl", "sad"])
+    assert m.lower_bound and m.text() == "≥ 3"

@@ -97,9 +97,20 @@ def multiplier(baseline: Sequence[Point], method: Sequence[Point]) -> Multiplier
     b, s = demos_to(baseline), demos_to(method)
     if s is None:
         return Multiplier(math.nan, False)
-    if b is None:  # the baseline misses at every M tried: it needs more than the largest
+    # A lower bound when the baseline misses at every M tried (it needs more than the largest), or when the
+    # method is there already at its smallest M (it might need fewer).
+    at_least = s == min(p.demos for p in method)
+    if b is None:
         return Multiplier(max(p.demos for p in baseline) / s if baseline else math.nan, True)
-    return Multiplier(b / s, False)
+    return Multiplier(b / s, at_least)
+
+
+def demos_to_text(points: Sequence[Point]) -> str:
+    """'300', '≤ 100' (there at the smallest M tried) or '> 1000' (never there)."""
+    d = demos_to(points)
+    if d is None:
+        return f"> {max(p.demos for p in points)}"
+    return f"≤ {d}" if d == min(p.demos for p in points) else str(d)
 
 
 def family(runs: Sequence[Mapping[str, Any]], confirm: Sequence[int]) -> dict[tuple, Comparison]:
@@ -154,9 +165,7 @@ def efficiency_table(cs: Mapping[Method, list[Point]]) -> str:
 
     rows = []
     for (a, v), pts in cs.items():
-        d = demos_to(pts)
-        tried = max(p.demos for p in pts)
-        row = [method_label(a, v), str(d) if d is not None else f"> {tried}"]
+        row = [method_label(a, v), demos_to_text(pts)]
         base = cs.get((a, "none"))
         row.append(multiplier(base, pts).text() if base and v != "none" else "—")
         rows.append(row)

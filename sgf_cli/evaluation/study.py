@@ -156,7 +156,7 @@ def score_table(cs: Mapping[Method, list[Point]], paper: Sequence[PaperValue] = 
                          ", ".join(f"{x:.2f}" for x in p.scores), ret,
                          _paper_return(paper, task, n_agents, p.demos, a, v), _f(p.rho), _f(p.train_s, 0)])
     header = ["method", "M", "seeds", "normalised score: IQM [95% CI]", "per seed", "true return (mean)",
-              "true return (paper)", "reward ρ (IQM)", "train s / cell"]
+              "true return (paper)", "reward ρ (IQM)", "train wall s / cell (grows with load)"]
     return markdown_table(header, rows)
 
 

@@ -70,7 +70,7 @@ def test_demos_to_90_and_the_multiplier():
                       "normalized_score": LEVEL[v](m)} for v in LEVEL for m in DEMOS], "t", 1)
     base, sad = pts["ma-airl", "none"], pts["ma-airl", "sad"]
     assert st.demos_to(base) == 1000 and st.demos_to(sad) == 300 and st.demos_to(pts["ma-airl", "normal"]) == 1000
-    assert st.multiplier(base, sad).text() == f"{1000 / 300:g}"
+    assert st.multiplier(base, sad).text() == "3.33"
     never = base[:-1]  # the baseline never reaches 0.9 within M <= 300
     m = st.multiplier(never, sad)
     assert m.lower_bound and m.value == pytest.approx(1.0) and m.text().startswith("≥")
@@ -98,7 +98,7 @@ def test_the_study_pages(tmp_path, monkeypatch, capsys):
     assert by["sad", "none"]["diff"] == pytest.approx(0.5 - 0.1, abs=0.02)
     methods = {m["variant"]: m for m in data["teams"][0]["methods"]}
     assert methods["sad"]["demos_to_90"] == 300 and methods["none"]["demos_to_90"] == 1000
-    assert "S-MA-AIRL" in page and "holds (Δ" in page and "| 3.33333 |" in page  # the multiplier 1000 / 300
+    assert "S-MA-AIRL" in page and "holds (Δ" in page and "| 3.33 |" in page  # the multiplier 1000 / 300
 
 
 def test_few_seeds_are_not_shown(tmp_path):

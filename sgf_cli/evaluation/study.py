@@ -90,7 +90,7 @@ class Multiplier:
     def text(self) -> str:
         if math.isnan(self.value):
             return "— (neither reaches 0.9)"
-        return f"≥ {self.value:g}" if self.lower_bound else f"{self.value:g}"
+        return f"≥ {self.value:.3g}" if self.lower_bound else f"{self.value:.3g}"
 
 
 def multiplier(baseline: Sequence[Point], method: Sequence[Point]) -> Multiplier:

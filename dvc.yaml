@@ -1,4 +1,4 @@
-# The pipeline as a DAG (DESIGN §7): `dvc repro` runs what changed, `dvc exp run -S train.n_demos=300` tries
+# The pipeline as a DAG (design: Stages and params): `dvc repro` runs what changed, `dvc exp run -S train.n_demos=300` tries
 # a change, `dvc metrics show|diff` and `dvc plots show` read the results. Every stage runs the `sgf` command
 # a user would run at the shell, with params.yaml; each lists exactly the params keys it reads, so changing
 # train.n_demos reruns train and what follows it, and nothing before.

@@ -1,4 +1,4 @@
-# Every stage's parameters, one section per stage (DESIGN §7), read by every `sgf` command (--params FILE)
+# Every stage's parameters, one section per stage (design: Stages and params), read by every `sgf` command (--params FILE)
 # and by dvc.yaml. Any key can be overridden with --set section.key=value (or `dvc exp run -S
 # section.key=value`), and most have their own flag (see `sgf COMMAND --help`). An unknown key or a value of
 # the wrong type stops any command before it starts, naming the key. Every key is listed: DVC reruns a stage

@@ -140,7 +140,7 @@ def train_expert(
 
 @app.command()
 def collect(
-    out: Annotated[Path, typer.Option("--out", help="Demo file to write (Parquet, DESIGN §5).")] = Path(
+    out: Annotated[Path, typer.Option("--out", help="Demo file to write (Parquet, design: Demo files).")] = Path(
         "data/demos.parquet"),
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
@@ -198,7 +198,7 @@ def augment(
     stage.run(cfg, in_, out, expect)
 
 
-# --- symmetry-guided adversarial IRL (issue 4) ---------------------------------------------------
+# --- symmetry-guided adversarial IRL --------------------------------------------------------------
 
 
 @app.command()
@@ -262,7 +262,7 @@ def evaluate(
     stage.run(None, cfg, model, out, force=force)
 
 
-# --- export and deploy to robots, the stand-in fleet, recording demos on robots (issue 6) ---------
+# --- export and deploy to robots, the stand-in fleet, recording demos on robots -------------------
 
 FleetUrlOpt = Annotated[str | None, typer.Option("--url", help="rosbridge WebSocket URL, e.g. ws://192.168.1.10:9090; "
                                                  "given alone it selects the rosbridge backend (deploy.url).")]
@@ -421,7 +421,7 @@ def standin(
 
 @app.command()
 def record(
-    out: Annotated[Path, typer.Option(help="Demo file to write (Parquet, DESIGN §5).")] = Path(
+    out: Annotated[Path, typer.Option(help="Demo file to write (Parquet, design: Demo files).")] = Path(
         "data/recorded.parquet"),
     duration: Annotated[float, typer.Option(help="Seconds to record (Ctrl-C or SIGTERM stops early and still "
                                             "writes).")] = 30.0,
@@ -462,7 +462,7 @@ def bench_deploy(
     stage.run_deploy(robots, rate, seconds, policy, backend, out)
 
 
-# --- the grid: one cell, a sweep of them, the report (issue 5) -------------------------------------
+# --- the grid: one cell, a sweep of them, the report, the study ------------------------------------
 
 
 @app.command()

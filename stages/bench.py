@@ -18,7 +18,7 @@ from sgf_cli.envs import TASKS
 from sgf_cli.errors import SgfError
 from stages.io import atomic_file, write_json
 
-# issue 2: (task, N, B, column) -> the least agent-steps/s, and the least torch/numpy ratio
+# The targets: (task, N, B, column) -> the least agent-steps/s, and the least torch/numpy ratio
 TARGETS = {("rendezvous", 10, 1024, "torch_policy"): 1.5e6, ("pursuit", 10, 1024, "torch_policy"): 0.5e6}
 RATIO_TARGETS = {("rendezvous", 10, 1024, "ratio_policy"): 20.0}
 COLUMNS = ("task", "N", "B", "torch", "+MLP", "numpy", "+MLP", "torch/numpy", "+MLP")
@@ -72,7 +72,7 @@ def _check(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int], 
 def run_envs(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int], seconds: float,
              out: Path | None = None, threads: int | None = 1, keep_memory: bool = True,
              clock: str = "wall") -> list[EnvSpeed]:
-    """Measure, print the table (and the issue's targets), optionally write it as CSV. threads None
+    """Measure, print the table (and the targets), optionally write it as CSV. threads None
     leaves torch's own choice."""
     _check(tasks, agents, batches, seconds, threads, clock)
     if threads is not None:

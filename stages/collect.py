@@ -1,4 +1,4 @@
-"""`sgf collect`: an expert's demonstrations to a Parquet demo file (DESIGN §5)."""
+"""`sgf collect`: an expert's demonstrations to a Parquet demo file (design: Demo files)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """`sgf record`: listen to a fleet (poses and the commands someone else sends, e.g. a human teleoperating
-it) and write the run as a demo file of DESIGN §5, which `sgf augment` and `sgf train` accept."""
+it) and write the run as a demo file (design: Demo files), which `sgf augment` and `sgf train` accept."""
 
 from __future__ import annotations
 

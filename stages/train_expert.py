@@ -40,7 +40,7 @@ from stages.tracking import Tracker
 
 CHECKPOINT_FORMAT = "sgf-train-expert/1"
 EXPERTS = ("auto", "mappo", "scripted")
-DEFAULT_EXPERT = {"vicsek": "scripted"}  # the Vicsek rule is the expert (DESIGN §3.4); the others train
+DEFAULT_EXPERT = {"vicsek": "scripted"}  # the Vicsek rule is the expert (design: Vicsek); the others train
 # Parameters that may change when a run is resumed: they do not alter what one iteration computes.
 RESUMABLE = {"iterations", "checkpoint_every", "eval_episodes", "eval_seed", "expert"}
 CURVE_KEYS = ("episode_return", "policy_loss", "value_loss", "entropy", "action_std", "approx_kl", "clip_frac",

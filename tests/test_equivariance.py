@@ -1,4 +1,4 @@
-"""D4 is an exact symmetry of every task (DESIGN §4): step, observe, the evader rule and the Vicsek
+"""D4 is an exact symmetry of every task (design: Symmetry): step, observe, the evader rule and the Vicsek
 expert all commute with the group, at the walls and across the torus seam included."""
 
 from __future__ import annotations

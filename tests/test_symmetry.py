@@ -1,4 +1,4 @@
-"""The groups D_n and the representations rho(g) of feature layouts (DESIGN §4)."""
+"""The groups D_n and the representations rho(g) of feature layouts (design: Symmetry)."""
 
 from __future__ import annotations
 

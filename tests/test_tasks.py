@@ -1,4 +1,4 @@
-"""The three tasks as DESIGN §3 defines them: sizes, dynamics, rewards, observations, scripted laws,
+"""The three tasks as docs/design.md (Tasks) defines them: sizes, dynamics, rewards, observations, scripted laws,
 and the auto-resetting vector env."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from sgf_cli.envs.rendezvous import RendezvousState
 from sgf_cli.envs.vicsek import VicsekState
 from sgf_cli.evaluation.rollout import random_policy, rollout, scripted_policy
 
-DIMS = {  # (obs_dim, act_dim, state_dim, horizon) as DESIGN §3 counts them
+DIMS = {  # (obs_dim, act_dim, state_dim, horizon) as docs/design.md counts them
     "rendezvous": lambda n: (4 + 5 * (n - 1), 2, 4 * n, 200),
     "pursuit": lambda n: (9 + 5 * (n - 1), 2, 4 * n + 4, 500),
     "vicsek": lambda n: (2 + 5 * (n - 1), 1, 4 * n, 300),
@@ -253,8 +253,8 @@ def test_policies_are_batched_and_bounded(task_name, policy):
             torch.testing.assert_close(task.scripted_action(select(s, slice(i, i + 1)))[0], act[i])
 
 
-# Scripted vs random on the true return, a few episodes with fixed seeds (DESIGN §3.5 numbers in
-# brackets): rendezvous -26 vs -170 (-23 vs -176), pursuit N=10 -157 vs -497 (-86 vs -494),
+# Scripted vs random on the true return, a few episodes with fixed seeds (the figures of an earlier
+# numpy prototype in brackets): rendezvous -26 vs -170 (-23 vs -176), pursuit N=10 -157 vs -497 (-86 vs -494),
 # vicsek 297 vs 119 (297 vs 102). The margins below hold with plenty of room.
 BEATS = {"rendezvous": (5, 100.0), "pursuit": (10, 150.0), "vicsek": (5, 100.0)}
 

@@ -1,4 +1,4 @@
-"""The batched Voronoi edges of the pursuit evader's cell against scipy.spatial.Voronoi (DESIGN §3.3):
+"""The batched Voronoi edges of the pursuit evader's cell against scipy.spatial.Voronoi (design: Pursuit):
 the evader's edge with its closest pursuer (its rule) and every pursuer's edge (the cornering law).
 
 Reference: mirror the evader and its sensed pursuers across the four walls (the mirrored-points

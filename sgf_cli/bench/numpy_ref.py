@@ -27,7 +27,7 @@ World = tuple[Any, ...]  # (arrays..., t)
 
 
 def _point_mass(p: np.ndarray, v: np.ndarray, a: np.ndarray, task: Rendezvous | Pursuit):
-    """DESIGN §3.1, as envs.base.point_mass_step."""
+    """design: Point-mass dynamics, as envs.base.point_mass_step."""
     v = (1.0 - task.damping) * v + (task.a_max * task.dt) * np.clip(a, -1.0, 1.0)
     speed2 = (v * v).sum(-1, keepdims=True)
     v = v * np.where(speed2 > task.v_max * task.v_max, task.v_max / np.sqrt(np.maximum(speed2, 1e-30)), 1.0)

@@ -1,4 +1,4 @@
-"""The Parquet demo format (DESIGN §5): schema, writer, reader, validation, collection, SGDA.
+"""The Parquet demo format (design: Demo files): schema, writer, reader, validation, collection, SGDA.
 
     demos = read_demos("data/demos_aug.parquet", task, augmented=True, transitions=100)
     len(demos)                      # 800: the first 100 transitions and their 7 other D4 images

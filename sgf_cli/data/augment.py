@@ -1,4 +1,4 @@
-"""SGDA (DESIGN §1): every demonstration row under every element of a group, and a replay check
+"""SGDA (design: Algorithms): every demonstration row under every element of a group, and a replay check
 that the images are transitions of the simulator."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The one writer and reader of demo files (DESIGN §5).
+"""The one writer and reader of demo files (design: Demo files).
 
 Tensor columns use Arrow's fixed_shape_tensor extension type (stored as fixed-size lists), so the
 file opens with plain `pyarrow.parquet.read_table` and keeps its shapes. Reading returns torch
@@ -276,7 +276,7 @@ def read_demos(path: str | Path, task: Task | None = None, *, augmented: bool | 
     task: the task the caller works on; the file's task, every task parameter, N and the layouts
     must match it (None: the file's own task, whose layouts must still be this sgf's).
     augmented: True/False to require an augmented / an original file (None: either).
-    transitions=M: the first M source transitions of the file, episode after episode (DESIGN §5
+    transitions=M: the first M source transitions of the file, episode after episode (design: Demo files
     "What M counts"); episodes=M: the first M episodes. With an augmented file, every image of each
     selected source row comes with it (|G|·M rows for transitions=M). Neither: the whole file.
     """

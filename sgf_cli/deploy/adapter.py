@@ -1,8 +1,8 @@
 """Between robots and the task: frames, velocity estimates, the point-mass integrator, kinematic maps.
 
 All numpy, one row per robot. The policy outputs accelerations of a point mass in the task frame;
-the integrator turns them into a desired planar velocity with exactly the task's dynamics (DESIGN
-§3.1), and the kinematic map turns that into the body-frame command of each base.
+the integrator turns them into a desired planar velocity with exactly the task's dynamics (design:
+Point-mass dynamics), and the kinematic map turns that into the body-frame command of each base.
 """
 
 from __future__ import annotations

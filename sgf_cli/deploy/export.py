@@ -1,4 +1,4 @@
-"""Export a trained actor to policy.onnx plus its policy.json sidecar (DESIGN §9).
+"""Export a trained actor to policy.onnx plus its policy.json sidecar (design: Deployment).
 
 The ONNX graph takes raw observations [batch, agents, obs_dim] (the normaliser is inside the actor)
 and returns mean actions [batch, agents, act_dim]; both leading axes are dynamic. The sidecar carries

@@ -1,4 +1,4 @@
-"""The deploy control loop (DESIGN §9): poses -> sim-frame state -> observe -> policy -> point-mass
+"""The deploy control loop (design: Deployment): poses -> sim-frame state -> observe -> policy -> point-mass
 integrator -> safety filter -> kinematic map -> one Twist per robot, at a fixed rate.
 
 Faults stop robots rather than guess: a robot whose pose is stale, NaN or implausible is sent zeros

@@ -1,4 +1,4 @@
-"""`sgf record`: a run on robots (poses and the commands someone sent) -> demonstrations (DESIGN §5).
+"""`sgf record`: a run on robots (poses and the commands someone sent) -> demonstrations (design: Demo files).
 
 The mocap stream is smoothed by a Gaussian kernel in time and sampled at the task's step dt; positions
 are the control points in the sim frame, as deploy sees them. Velocities are backward differences of

@@ -1,6 +1,6 @@
 """What every task implements, and the pieces the tasks share.
 
-A task is a frozen dataclass of its constants (defaults are DESIGN §3's values) with pure functions
+A task is a frozen dataclass of its constants (defaults: docs/design.md, Tasks) with pure functions
 over a frozen state of batched tensors: [B, ...] for B worlds of N agents. Nothing in a step loops
 over worlds or agents in Python.
 """
@@ -175,7 +175,7 @@ def point_mass_step(
     p: torch.Tensor, v: torch.Tensor, a: torch.Tensor, *, dt: float, damping: float, a_max: float,
     v_max: float, half: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """DESIGN §3.1: damped double integrator, speed clip, walls that stop the outward velocity."""
+    """design: Point-mass dynamics: damped double integrator, speed clip, walls that stop the outward velocity."""
     v = (1.0 - damping) * v + (a_max * dt) * a.clamp(-1.0, 1.0)
     speed2 = (v * v).sum(-1, keepdim=True)
     v = v * torch.where(speed2 > v_max * v_max, v_max / speed2.clamp_min(1e-30).sqrt(), 1.0)

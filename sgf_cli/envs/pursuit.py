@@ -1,4 +1,4 @@
-"""Pursuit (DESIGN §3.3): point-mass pursuers chase a faster Voronoi evader.
+"""Pursuit (design: Pursuit): point-mass pursuers chase a faster Voronoi evader.
 
 The evader's cell is the arena square clipped by the bisector half-planes against the pursuers it
 senses. Only the cell's edge on the bisector with the closest pursuer c matters, and that edge is

@@ -14,7 +14,7 @@ TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (Rendezvous, Pursuit, V
 
 
 def get_task(name: str, **params: Any) -> Task:
-    """The task `name` with its constants overridden by `params` (DESIGN §3 defaults otherwise)."""
+    """The task `name` with its constants overridden by `params` (docs/design.md's defaults otherwise)."""
     if name not in TASKS:
         raise TaskParamError(f"name: unknown task {name!r}; choose one of {', '.join(sorted(TASKS))}")
     cls = TASKS[name]

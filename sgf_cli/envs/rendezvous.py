@@ -1,4 +1,4 @@
-"""Rendezvous (DESIGN §3.2): agents gather without a given meeting point."""
+"""Rendezvous (design: Rendezvous): agents gather without a given meeting point."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Vicsek (DESIGN §3.4): constant-speed agents on a torus align their headings.
+"""Vicsek (design: Vicsek): constant-speed agents on a torus align their headings.
 
 Headings are stored as unit vectors, not angles: a unit vector is a vector feature, so the state
 transforms linearly under D4 and the turn by pi*omega*dt is a rotation that commutes with it.

@@ -1,4 +1,4 @@
-"""Per-agent discriminators of MA-GAIL and MA-AIRL, and the SGF loss L + L_S (DESIGN §6).
+"""Per-agent discriminators of MA-GAIL and MA-AIRL, and the SGF loss L + L_S (design: Algorithms).
 
 A discriminator maps a TransitionBatch to logits [B, N] (positive: expert). The common base holds
 the loss, the symmetry-aware term and the policy reward; GAIL and AIRL only say what a logit is.

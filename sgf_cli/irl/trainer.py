@@ -1,5 +1,5 @@
 """The adversarial loop: MAPPO generates, the discriminator tells it from the expert, its logit is
-the generator's reward (DESIGN §6, the paper's Algorithm 1).
+the generator's reward (design: Algorithms, the paper's Algorithm 1).
 
 Each round: collect a rollout with the current policy; take `disc_steps` discriminator steps on
 minibatches of expert and generated transitions (with SAD, plus the same loss on fresh group images

@@ -517,10 +517,9 @@ def sweep(
     cfg = load(SweepConfig, "sweep", p, sets, backend=backend, address=address, jobs=jobs, threads=threads)
     cells = None
     if study:
-        from sgf_cli.config import StudyConfig
-        from stages.cell import study_cells
+        from stages import study as study_stage
 
-        cells = study_cells(load(StudyConfig, "study", p, sets, extent=["full"]))
+        cells = study_stage.cells(p, sets)
     result = stage.run(p, sets, cfg, match=(lambda i: match in i) if match else None, force=force,
                        dry_run=dry_run, cells=cells)
     if result.failed:

@@ -24,15 +24,36 @@ from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import disc_from_payload
 from sgf_cli.marl.mappo import actor_policy
 from sgf_cli.marl.policy import load_policy_file, read_torch_file
-from stages.io import atomic_dir, check_out, claim, write_json
+from stages.io import atomic_dir, claim, write_json
 from stages.policies import check_task, is_builtin, load_policy
 
 
 def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out: str | Path,
         force: bool = False) -> dict:
     """force: replace an --out folder sgf did not write."""
-    with claim(out, (model,), force=force):
-        return _run(task_cfg, cfg, Path(model), Path(out), force)
+    model = Path(model)
+    if cfg.episodes < 1:
+        raise SgfError(f"evaluate.episodes: must be at least 1, got {cfg.episodes}")
+    if cfg.recovery_episodes < 1:
+        raise SgfError(f"evaluate.recovery_episodes: must be at least 1, got {cfg.recovery_episodes}")
+    info = _train_info(model)
+    expert_spec = cfg.expert or info.get("expert") or "scripted"
+    inputs = (model, expert_spec) if Path(expert_spec).exists() else (model,)  # --out must not hold the expert
+    with claim(out, inputs, force=force):
+        return _run(task_cfg, cfg, model, Path(out), force, info, expert_spec)
+
+
+def _train_info(model: Path) -> dict:
+    info_path = model / "train.json"
+    if not info_path.is_file():
+        raise SgfError(f"model: {model} is not a run folder of sgf train (no train.json)")
+    try:
+        info = json.loads(info_path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise SgfError(f"model: {info_path} is not JSON ({e})") from None
+    if not isinstance(info, dict):
+        raise SgfError(f"model: {info_path} is not a train.json (a {type(info).__name__}, not a mapping)")
+    return info
 
 
 def _check_recorded_expert(spec: str, info: dict, task) -> None:
@@ -53,20 +74,8 @@ def _check_recorded_expert(spec: str, info: dict, task) -> None:
                        f"{want[:12]}); pass --expert to compare with another")
 
 
-def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Path, force: bool) -> dict:
-    if cfg.episodes < 1:
-        raise SgfError(f"evaluate.episodes: must be at least 1, got {cfg.episodes}")
-    info_path = model / "train.json"
-    if not info_path.is_file():
-        raise SgfError(f"model: {model} is not a run folder of sgf train (no train.json)")
-    if cfg.recovery_episodes < 1:
-        raise SgfError(f"evaluate.recovery_episodes: must be at least 1, got {cfg.recovery_episodes}")
-    try:
-        info = json.loads(info_path.read_text())
-    except (ValueError, UnicodeDecodeError) as e:
-        raise SgfError(f"model: {info_path} is not JSON ({e})") from None
-    if not isinstance(info, dict):
-        raise SgfError(f"model: {info_path} is not a train.json (a {type(info).__name__}, not a mapping)")
+def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Path, force: bool, info: dict,
+         expert_spec: str) -> dict:
     actor, task_params, _ = load_policy_file(model / "policy.pt")
     task = task_from_params(task_params)
     if task_cfg is not None:
@@ -74,9 +83,6 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
     disc = disc_from_payload(read_torch_file(model / "disc.pt", "model"), task)
 
     learned_pol = actor_policy(actor)
-    expert_spec = cfg.expert or info.get("expert") or "scripted"
-    if not is_builtin(expert_spec, task):  # the expert is an input too: --out must not be or hold it
-        check_out(out, (model, expert_spec), force=force)
     if not cfg.expert:
         _check_recorded_expert(expert_spec, info, task)
     expert_pol = load_policy(expert_spec, task, seed=cfg.seed + 1)

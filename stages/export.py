@@ -45,8 +45,6 @@ def _run(cfg: ExportConfig, policy: str, out: Path, force: bool) -> dict:
                                          pairs=cfg.pairs, seed=cfg.seed, atol=cfg.atol, opset=cfg.opset)
     except PolicyMismatch as e:
         raise SgfError(f"export: {e}") from None
-    if out.resolve() == path.parent.resolve():
-        raise SgfError("export: --out must be a folder of its own, not the policy's folder")
     with atomic_dir(out, force=force) as tmp:
         (tmp / "policy.onnx").write_bytes(onnx_bytes)
         (tmp / "policy.json").write_text(json.dumps(spec, indent=1, sort_keys=True) + "\n")

@@ -156,6 +156,18 @@ def _umask() -> int:
     return mask
 
 
+def finite_json(x: Any) -> Any:
+    """NaN (no value) as JSON null: json.dumps writes NaN, which is not JSON, and never asks `default` about
+    a float."""
+    if isinstance(x, float) and x != x:
+        return None
+    if isinstance(x, dict):
+        return {k: finite_json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite_json(v) for v in x]
+    return x
+
+
 def write_json(path: str | Path, obj: Any) -> None:
     with atomic_file(path) as tmp:
         tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=_jsonable) + "\n")

@@ -7,7 +7,6 @@ OUT/report.json (the comparisons as data), all at once: the folder is replaced w
 from __future__ import annotations
 
 import json
-import math
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -17,7 +16,7 @@ import typer
 from sgf_cli.config import ReportConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import report as rep
-from stages.io import atomic_dir, claim
+from stages.io import atomic_dir, claim, finite_json
 
 
 def find_metrics(inputs: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
@@ -77,10 +76,10 @@ def _run(cfg: ReportConfig, inputs: list[Path], out: Path, force: bool) -> dict[
     if not runs and not deploys:
         raise SgfError(f"report: no grid or deploy metrics.json under {', '.join(map(str, inputs))}")
     fig = rep.main_figure(runs, paper)
-    rows = rep.comparisons(runs, deploys, paper)
-    fam = rep.family(runs, deploys)
+    fam = rep.family(runs, deploys)  # every comparison once: its tests and bootstraps are the report's cost
+    rows = rep.comparisons(runs, deploys, paper, fam)
     with atomic_dir(out, force=force) as tmp:
-        (tmp / "report.md").write_text(rep.report_markdown(runs, deploys, paper))
+        (tmp / "report.md").write_text(rep.report_markdown(runs, deploys, paper, fam=fam))
         (tmp / "main.md").write_text(rep.main_table(runs, paper, fam))
         (tmp / "ablation.md").write_text(rep.ablation_table(runs, paper, fam))
         (tmp / "agents.md").write_text(rep.agents_table(runs, paper, fam))
@@ -89,7 +88,7 @@ def _run(cfg: ReportConfig, inputs: list[Path], out: Path, force: bool) -> dict[
         fig.savefig(tmp / "main_figure.png", dpi=120)
         _close(fig)
         summary = {"runs": len(runs), "deploys": len(deploys), "comparisons": rows}
-        (tmp / "report.json").write_text(json.dumps(summary, indent=2, default=_nan_none) + "\n")
+        (tmp / "report.json").write_text(json.dumps(finite_json(summary), indent=2) + "\n")
     n_cells = len(rep.group(runs, rep.CELL_KEY, "return_mean"))
     held = sum(1 for r in rows if r["holds"])
     tested = sum(1 for r in rows if r["holds"] is not None)
@@ -104,9 +103,3 @@ def _close(fig: Any) -> None:
     import matplotlib.pyplot as plt
 
     plt.close(fig)
-
-
-def _nan_none(x: Any) -> Any:
-    if isinstance(x, float) and math.isnan(x):
-        return None
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")

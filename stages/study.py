@@ -7,17 +7,17 @@ OUT/study.json (every point and test, as data).
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
 import typer
 
-from sgf_cli.config import ReportConfig, StudyConfig
+from sgf_cli.config import ReportConfig, StudyConfig, load
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import study as st
 from sgf_cli.evaluation.report import method_label, read_paper
-from stages.io import atomic_dir, claim
+from stages.cell import Cell, study_cells
+from stages.io import atomic_dir, claim, finite_json
 from stages.report import find_metrics, paper_text
 
 
@@ -30,6 +30,11 @@ def remake(cfg: StudyConfig, out: Path) -> str:
                    if f.name != "extent" and getattr(cfg, f.name) != getattr(base, f.name))
     return (f"sgf sweep --study{sets}   # runs what is missing; complete cells are skipped\n"
             f"sgf study{sets} --out {out}")
+
+
+def cells(params_file: str | Path | None, sets: list[str] | None) -> list[Cell]:
+    """What `sgf sweep --study` runs: the study's cells alone, whatever study.extent says."""
+    return study_cells(load(StudyConfig, "study", params_file, sets, extent=["full"]))
 
 
 def run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool = False) -> dict[str, Any]:
@@ -74,19 +79,8 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
                                      "holds": c.holds, "p": v.p, "p_holm": v.p_holm, "diff": v.diff,
                                      "diff_ci": list(v.ci)})
         (tmp / "README.md").write_text("\n".join(index))
-        (tmp / "study.json").write_text(json.dumps(_finite(summary), indent=1) + "\n")
+        (tmp / "study.json").write_text(json.dumps(finite_json(summary), indent=1) + "\n")
     held = sum(1 for x in summary["tests"] if x["holds"])
     typer.echo(f"study: {len(runs)} cells, {len(teams)} tasks; {held} of {len(fam)} claims hold (p < 0.05, Holm) "
                f"-> {out / 'README.md'}")
     return summary
-
-
-def _finite(x: Any) -> Any:
-    """NaN (no value) as JSON null."""
-    if isinstance(x, float) and math.isnan(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    return x

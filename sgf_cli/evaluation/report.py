@@ -423,10 +423,11 @@ def main_figure(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]):
 
 
 def report_markdown(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping[str, Any]],
-                    paper: Sequence[PaperValue], figure_name: str | None = "main_figure.png") -> str:
+                    paper: Sequence[PaperValue], figure_name: str | None = "main_figure.png",
+                    fam: Mapping[tuple, Comparison] | None = None) -> str:
     """The paper's results side by side with ours, as one Markdown document."""
     seeds = sorted({m["seed"] for m in runs})
-    fam = family(runs, deploys)
+    fam = family(runs, deploys) if fam is None else fam
     tested = sum(1 for c in fam.values() if c.holds is not None)
     parts = [
         "# Results against the paper\n",
@@ -454,10 +455,10 @@ def report_markdown(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping
 
 
 def comparisons(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping[str, Any]],
-                paper: Sequence[PaperValue]) -> list[dict[str, Any]]:
+                paper: Sequence[PaperValue], fam: Mapping[tuple, Comparison] | None = None) -> list[dict[str, Any]]:
     """The tables' comparisons as data (report.json): one dict per row."""
     out = []
-    fam = family(runs, deploys)
+    fam = family(runs, deploys) if fam is None else fam
 
     def add(table: str, rows: Sequence[Row], names: Sequence[str]) -> None:
         for r in rows:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from sgf_cli.evaluation.report import ALGOS, VARIANTS, Comparison, Family, PaperValue, compare_family, method_label
-from sgf_cli.evaluation.stats import TEST_NAME, iqm, iqm_ci
+from sgf_cli.evaluation.stats import TEST_NAME, finite, iqm, iqm_ci
 
 THRESHOLD = 0.9  # of the expert's normalised score (1.0)
 # (method variant, baseline variant, what the claim says)
@@ -44,12 +44,7 @@ Method = tuple[str, str]  # (algo, variant)
 
 
 def _vals(runs: Sequence[Mapping[str, Any]], key: str) -> tuple[float, ...]:
-    out = []
-    for m in runs:
-        v = m.get(key)
-        if isinstance(v, (int, float)) and math.isfinite(v):
-            out.append(float(v))
-    return tuple(out)
+    return tuple(float(v) for v in finite([m.get(key) for m in runs]))
 
 
 def curves(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int) -> dict[Method, list[Point]]:

@@ -29,8 +29,11 @@ class CentralCritic(nn.Module):
 
     def forward(self, state: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """Normalised value [...] of rows of (global state [..., S], observation [..., O])."""
-        x = torch.cat([self.state_norm(state), self.obs_norm(obs)], dim=-1)
-        return self.net(x).squeeze(-1)
+        return self.net(self.inputs(state, obs)).squeeze(-1)
+
+    def inputs(self, state: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """The network's input rows: PPO epochs normalise a rollout once, not once per minibatch."""
+        return torch.cat([self.state_norm(state), self.obs_norm(obs)], dim=-1)
 
     def per_agent(self, state: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """Normalised values [..., N] from the global state [..., S] and observations [..., N, O]."""

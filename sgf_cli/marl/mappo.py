@@ -37,6 +37,7 @@ from sgf_cli.envs import Task, VecEnv
 from sgf_cli.evaluation.rollout import Policy
 from sgf_cli.marl.critic import CentralCritic
 from sgf_cli.marl.gae import gae
+from sgf_cli.marl.normalize import batch_stats
 from sgf_cli.marl.policy import GaussianActor
 
 CHECKPOINT_FORMAT = "sgf-mappo/1"
@@ -136,7 +137,7 @@ class Mappo:
     def collect(self) -> Rollout:
         """Run the current stochastic policy for rollout_steps steps of every world."""
         T, env = self.cfg.rollout_steps, self.env
-        obs_l, nobs_l, act_l, app_l, logp_l, val_l, gs_l, ngs_l, rew_l, term_l, trunc_l = ([] for _ in range(11))
+        obs_l, nobs_l, act_l, app_l, logp_l, gs_l, ngs_l, rew_l, term_l, trunc_l = ([] for _ in range(10))
         ep_ret, ep_term = [], []
         obs = self.obs
         gs = env.global_state()
@@ -145,14 +146,12 @@ class Mappo:
             action = mean + self.actor.log_std.exp() * torch.randn(mean.shape, generator=self.generator)
             logp = self.actor.log_prob_from_mean(mean, action)
             applied = action.clamp(-1.0, 1.0)
-            value = self.critic.values(gs, obs)
             out = env.step(applied)
             obs_l.append(obs)
             nobs_l.append(out.final_obs)
             act_l.append(action)
             app_l.append(applied)
             logp_l.append(logp)
-            val_l.append(value)
             gs_l.append(gs)
             ngs_l.append(out.final_global)
             rew_l.append(out.reward)
@@ -165,13 +164,15 @@ class Mappo:
             obs = out.obs
             gs = env.global_state()
         self.obs = obs
+        obs_all, gs_all = torch.stack(obs_l), torch.stack(gs_l)
         next_obs, next_gs = torch.stack(nobs_l), torch.stack(ngs_l)
         self.env_steps += T * self.cfg.num_envs
         empty = torch.zeros(0)
         return Rollout(
-            obs=torch.stack(obs_l), next_obs=next_obs, actions=torch.stack(act_l), applied_actions=torch.stack(app_l),
-            logp=torch.stack(logp_l), values=torch.stack(val_l), next_values=self.critic.values(next_gs, next_obs),
-            global_state=torch.stack(gs_l), next_global_state=next_gs, reward=torch.stack(rew_l),
+            obs=obs_all, next_obs=next_obs, actions=torch.stack(act_l), applied_actions=torch.stack(app_l),
+            logp=torch.stack(logp_l), values=self.critic.values(gs_all, obs_all),  # the critic is fixed: one pass
+            next_values=self.critic.values(next_gs, next_obs), global_state=gs_all, next_global_state=next_gs,
+            reward=torch.stack(rew_l),
             terminated=torch.stack(term_l), truncated=torch.stack(trunc_l),
             episode_returns=torch.cat(ep_ret) if ep_ret else empty,
             episode_terminated=torch.cat(ep_term) if ep_term else empty.bool(),
@@ -186,10 +187,13 @@ class Mappo:
         adv, ret = gae(rewards, rollout.values, rollout.next_values, rollout.terminated, rollout.truncated,
                        cfg.gamma, cfg.gae_lambda)
         self.critic.value_norm.update(ret.reshape(-1, 1))
-        obs = rollout.obs.reshape(-1, self.task.obs_dim)
-        gs = rollout.global_state.unsqueeze(-2).expand(*rollout.obs.shape[:-1], self.task.state_dim)
-        gs = gs.reshape(-1, self.task.state_dim)
-        act = rollout.actions.reshape(-1, self.task.act_dim)
+        flat = lambda x, d: x.reshape(-1, d)  # noqa: E731
+        obs = flat(rollout.obs, self.task.obs_dim)
+        gs = flat(rollout.global_state.unsqueeze(-2).expand(*rollout.obs.shape[:-1], self.task.state_dim),
+                  self.task.state_dim)
+        # The normalisers stay fixed until the epochs end, so inputs are normalised once and gathered per minibatch.
+        x_actor, x_critic = self.actor.obs_norm(obs), self.critic.inputs(gs, obs)
+        act = flat(rollout.actions, self.task.act_dim)
         old_logp, adv, ret = rollout.logp.reshape(-1), adv.reshape(-1), ret.reshape(-1)
         old_v = rollout.values.reshape(-1)
         adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -203,41 +207,27 @@ class Mappo:
             perm = torch.randperm(m, generator=self.generator)
             for start in range(0, m - mb + 1, mb):
                 idx = perm[start:start + mb]
-                logp = self.actor.log_prob(obs[idx], act[idx])
-                log_ratio = logp - old_logp[idx]
-                ratio = log_ratio.exp()
-                a = adv_n[idx]
-                pg = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a).mean()
-                actor_loss = pg - cfg.entropy_coef * self.actor.entropy()
                 self.actor_opt.zero_grad(set_to_none=True)
-                actor_loss.backward()
+                self.critic_opt.zero_grad(set_to_none=True)
+                pg, value_loss, kl, clipped = self._losses(idx, x_actor, x_critic, act, old_logp, adv_n, ret_n, old_vn)
+                (pg + value_loss).backward()  # actor and critic share no parameter
+                if cfg.entropy_coef:
+                    (-cfg.entropy_coef * self.actor.entropy()).backward()
                 ag = nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.max_grad_norm)
                 if train_actor:
                     self.actor_opt.step()
-
-                v = self.critic(gs[idx], obs[idx])
-                err = (v - ret_n[idx]).square()
-                if cfg.value_clip > 0:
-                    v_clip = old_vn[idx] + (v - old_vn[idx]).clamp(-cfg.value_clip, cfg.value_clip)
-                    err = torch.max(err, (v_clip - ret_n[idx]).square())
-                value_loss = 0.5 * err.mean()
-                self.critic_opt.zero_grad(set_to_none=True)
-                value_loss.backward()
                 cg = nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
                 self.critic_opt.step()
-
-                with torch.no_grad():
-                    sums["policy_loss"] += float(pg)
-                    sums["value_loss"] += float(value_loss)
-                    sums["approx_kl"] += float(((ratio - 1) - log_ratio).mean())
-                    sums["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
-                    sums["actor_grad"] += float(ag)
-                    sums["critic_grad"] += float(cg)
+                for k, v in (("policy_loss", float(pg.detach())), ("value_loss", float(value_loss.detach())),
+                             ("approx_kl", kl), ("clip_frac", clipped), ("actor_grad", float(ag)),
+                             ("critic_grad", float(cg))):
+                    sums[k] += v
                 count += 1
         with torch.no_grad():
+            obs_stats = batch_stats(rollout.obs, self.task.obs_dim)  # one pass for both observation normalisers
             if not cfg.freeze_actor_norm:  # updating them changes the policy's function (a warm start drifts)
-                self.actor.obs_norm.update(rollout.obs)
-            self.critic.obs_norm.update(rollout.obs)
+                self.actor.obs_norm.merge(obs_stats)
+            self.critic.obs_norm.merge(obs_stats)
             self.critic.state_norm.update(rollout.global_state)
             var_ret = ret.var()
             explained = 1.0 - float((ret - old_v).var() / var_ret) if float(var_ret) > 0 else math.nan
@@ -246,6 +236,28 @@ class Mappo:
                      action_std=float(self.actor.log_std.detach().exp().mean()), explained_variance=explained,
                      reward_mean=float(rewards.mean()))
         return stats
+
+    def _losses(self, idx: torch.Tensor, x_actor: torch.Tensor, x_critic: torch.Tensor, act: torch.Tensor,
+                old_logp: torch.Tensor, adv_n: torch.Tensor, ret_n: torch.Tensor,
+                old_vn: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, float, float]:
+        """Clipped surrogate and (clipped) value loss of rows idx, with approx KL and clip fraction."""
+        cfg = self.cfg
+        pick = lambda x: x.index_select(0, idx)  # noqa: E731  (a plain x[idx] gather is ~5x slower)
+        logp = self.actor.log_prob_from_mean(self.actor.net(pick(x_actor)), pick(act))
+        log_ratio = logp - pick(old_logp)
+        ratio = log_ratio.exp()
+        a = pick(adv_n)
+        pg = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a).mean()
+        v = self.critic.net(pick(x_critic)).squeeze(-1)
+        r_n, o_vn = pick(ret_n), pick(old_vn)
+        err = (v - r_n).square()
+        if cfg.value_clip > 0:
+            v_clip = o_vn + (v - o_vn).clamp(-cfg.value_clip, cfg.value_clip)
+            err = torch.max(err, (v_clip - r_n).square())
+        with torch.no_grad():
+            kl = float(((ratio - 1) - log_ratio).mean())
+            clipped = float(((ratio - 1).abs() > cfg.clip).float().mean())
+        return pg, 0.5 * err.mean(), kl, clipped
 
     def train_iteration(self, reward_fn: RewardFn | None = None) -> dict[str, float]:
         """collect + update with reward_fn(rollout) (default: the true reward); returns the stats,

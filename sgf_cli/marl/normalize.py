@@ -27,11 +27,14 @@ class RunningNorm(nn.Module):
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
         """Merge a batch [..., dim] into the statistics."""
-        x = x.reshape(-1, self.mean.shape[0]).double()
-        b = x.shape[0]
+        self.merge(batch_stats(x, self.mean.shape[0]))
+
+    @torch.no_grad()
+    def merge(self, stats: tuple[torch.Tensor, torch.Tensor, int]) -> None:
+        """Merge a batch's (mean, variance, count) from `batch_stats`: normalisers fed the same batch share them."""
+        bm, bv, b = stats
         if b == 0:
             return
-        bm, bv = x.mean(0), x.var(0, unbiased=False)
         n = self.count
         tot = n + b
         delta = bm - self.mean.double()
@@ -51,3 +54,11 @@ class RunningNorm(nn.Module):
 
     def denormalize(self, y: torch.Tensor) -> torch.Tensor:
         return y * self.std + self.mean
+
+
+def batch_stats(x: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """(mean, biased variance, rows) of a batch [..., dim], in float64."""
+    x = x.reshape(-1, dim).double()
+    if x.shape[0] == 0:
+        return x.new_zeros(dim), x.new_zeros(dim), 0
+    return x.mean(0), x.var(0, unbiased=False), x.shape[0]

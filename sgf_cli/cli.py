@@ -104,6 +104,38 @@ def bench_envs(
                    threads=threads or None, keep_memory=keep_memory, clock=clock)
 
 
+@bench_app.command("train")
+def bench_train(
+    task: Annotated[list[str] | None, typer.Option(
+        "--task", metavar="TASK[,TASK]",
+        help="Task(s): repeatable or comma-separated (default: rendezvous,pursuit,vicsek).")] = None,
+    agents: Annotated[list[str] | None, typer.Option(
+        "--agents", metavar="N[,N]",
+        help="Agent counts N: repeatable or comma-separated (default: 5,10,20).")] = None,
+    rounds: Annotated[int, typer.Option(help="Timed rounds per task x N (the mean is reported).")] = 3,
+    warmup: Annotated[int, typer.Option(help="Untimed rounds before them (first-call allocations).")] = 1,
+    threads: Annotated[int, typer.Option(help="torch intra-op threads, 0 for torch's own choice (1, as sweep.threads "
+                                              "runs cells).")] = 1,
+    csv_out: Annotated[Path | None, typer.Option("--csv", "--out", help="Also write the table as CSV here.")] = None,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """CPU-s per adversarial round of `sgf train` (the train section: S-MA-AIRL by default) by phase -- collect,
+    discriminator steps, discriminator reward, MAPPO update -- and one cell's CPU-s (x train.iterations), on
+    scripted demonstrations made in memory."""
+    from stages import bench as stage
+
+    def items(opts: list[str] | None, default: str) -> list[str]:
+        return [x.strip() for o in (opts or [default]) for x in o.split(",") if x.strip()]
+
+    try:
+        ns = [int(x) for x in items(agents, "5,10,20")]
+    except ValueError:
+        raise SgfError(f"agents: expected integers, got {agents!r}") from None
+    stage.run_train(items(task, "rendezvous,pursuit,vicsek"), ns, rounds, warmup, _params(params), set_, csv_out,
+                    threads=threads or None)
+
+
 # --- later stages register below (one command each) --------------------------------------------
 
 

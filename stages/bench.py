@@ -1,4 +1,5 @@
 """`sgf bench envs`: agent-steps per second of the batched tasks beside one-world numpy, as a table;
+`sgf bench train`: the adversarial loop's CPU-s per round, phase by phase, and one cell's projection;
 `sgf bench deploy`: the deploy loop's cost per tick, phase by phase."""
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import typer
 from tqdm import tqdm
 
 from sgf_cli.bench.envs import CLOCKS, EnvSpeed, bench_envs, keep_freed_memory
+from sgf_cli.bench.train import TrainCost
 from sgf_cli.envs import TASKS
 from sgf_cli.errors import SgfError
 from stages.io import atomic_file, write_json
@@ -96,6 +98,88 @@ def run_envs(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int]
             for r in rows:
                 w.writerow({**r.as_dict(), "threads": torch.get_num_threads(), "kept_freed_memory": kept,
                             "clock": clock})
+        typer.echo(f"wrote {out}")
+    return rows
+
+
+# -- sgf bench train ---------------------------------------------------------------------------
+
+TRAIN_COLUMNS = ("task", "N", "collect CPU-s", "disc CPU-s", "reward CPU-s", "update CPU-s", "CPU-s/round",
+                 "min-max CPU-s/round", "CPU-s/cell")
+
+
+def format_train_table(rows: Sequence[TrainCost]) -> str:
+    cells = [TRAIN_COLUMNS] + [(r.task, str(r.n_agents), f"{r.collect:.3f}", f"{r.disc:.3f}", f"{r.reward:.3f}",
+                                f"{r.update:.3f}", f"{r.total:.3f}", f"{r.total_min:.2f}-{r.total_max:.2f}",
+                                f"{r.cell:.0f}") for r in rows]
+    widths = [max(len(c[k]) for c in cells) for k in range(len(TRAIN_COLUMNS))]
+    lines = ["  ".join(c.ljust(w) if k == 0 else c.rjust(w) for k, (c, w) in enumerate(zip(row, widths, strict=True)))
+             for row in cells]
+    lines.insert(1, "-" * len(lines[0]))
+    return "\n".join(lines)
+
+
+def run_train(tasks: Sequence[str], agents: Sequence[int], rounds: int = 3, warmup: int = 1,
+              params_file: str | Path | None = None, sets: list[str] | None = None, out: Path | None = None,
+              threads: int | None = 1) -> list[TrainCost]:
+    """Time the train section's loop (params.yaml, then --set) on every task x N, print the table, optionally
+    write it as CSV. The expert side is M scripted transitions (train.n_demos, train.demo_unit), under the
+    augment section's group when train.sgda is on, as `sgf train` would read them from a file."""
+    from sgf_cli.bench.train import bench_train, expert_batch
+    from sgf_cli.config import AugmentConfig, TaskConfig, TrainConfig, load, make_task
+    from sgf_cli.envs import TaskParamError
+    from sgf_cli.symmetry import parse_group
+    from stages.train import _check as check_train
+    from stages.train import _configs, variant_of
+
+    _check(tasks, agents, [1], 1.0, threads, "cpu")
+    if rounds < 1:
+        raise SgfError(f"rounds: must be at least 1, got {rounds}")
+    if warmup < 0:
+        raise SgfError(f"warmup: must not be negative, got {warmup}")
+    cfg = load(TrainConfig, "train", params_file, sets)
+    check_train(cfg)
+    mappo, adv = _configs(cfg)
+    aug = load(AugmentConfig, "augment", params_file, sets)
+    try:
+        group = parse_group(aug.group) if cfg.sgda else None
+    except ValueError as e:
+        raise SgfError(f"augment.{e}") from None
+    if threads is not None:
+        torch.set_num_threads(threads)
+    typer.echo(f"CPU-s of this process (time.process_time) per adversarial round: {cfg.algo} variant {variant_of(cfg)} "
+               f"(sgda {cfg.sgda}, sad {cfg.sad}), M = {cfg.n_demos} {cfg.demo_unit}"
+               f"{f' x {group.order} {group.name} images' if group else ''}, {cfg.num_envs} worlds x "
+               f"{cfg.rollout_steps} steps, {cfg.epochs} epochs x {cfg.minibatches} minibatches, {cfg.disc_steps} "
+               f"disc steps x {cfg.disc_batch}, disc input {cfg.disc_input}; torch {torch.__version__} with "
+               f"{torch.get_num_threads()} threads; mean of {rounds} rounds after {warmup} warm-up")
+    rows = []
+    with tqdm(total=len(tasks) * len(agents), desc="bench train", unit="row", file=sys.stderr, leave=False) as bar:
+        for name in tasks:
+            for n in agents:
+                task = make_task(load(TaskConfig, "task", params_file, sets, name=name, n_agents=n))
+                try:
+                    if group is not None:
+                        task.require_symmetry(group, aug.approximate)
+                except TaskParamError as e:
+                    raise SgfError(f"augment.{e}") from None
+                expert = expert_batch(task, cfg.n_demos, cfg.demo_unit, group)
+                try:
+                    rows.append(bench_train(task, expert, mappo, adv, cfg.iterations, rounds, warmup, cfg.seed))
+                except FloatingPointError as e:
+                    raise SgfError(f"bench train: {e} (lower train.disc_lr or train.lr)") from None
+                bar.update()
+    typer.echo(format_train_table(rows))
+    typer.echo(f"CPU-s/cell = CPU-s/round x train.iterations = {cfg.iterations} rounds (the training alone: no "
+               "expert, demos or evaluation); disc = the discriminator steps, reward = its reward of the rollout")
+    if out is not None:
+        with atomic_file(out) as tmp, tmp.open("w", newline="") as f:
+            fields = list(rows[0].as_dict()) + ["threads", "algo", "variant", "clock"]
+            w = csv.DictWriter(f, fieldnames=fields)
+            w.writeheader()
+            for r in rows:
+                w.writerow({**r.as_dict(), "threads": torch.get_num_threads(), "algo": cfg.algo,
+                            "variant": variant_of(cfg), "clock": "cpu"})
         typer.echo(f"wrote {out}")
     return rows
 

@@ -1,5 +1,6 @@
 """`sgf bench envs`: the numpy reference computes what the torch tasks compute, the fast neighbour sort
-is a stable argsort, and the bench returns well-formed rows. No timing is asserted."""
+is a stable argsort, and the bench returns well-formed rows. `sgf bench train`: its round is
+`train_round`'s, and its phases make up the round. No timing is asserted."""
 
 from __future__ import annotations
 
@@ -9,14 +10,19 @@ import math
 import numpy as np
 import pytest
 import torch
+from cli_support import run_cli
 from conftest import TASK_NAMES, random_actions, random_state
 
 from sgf_cli.bench.envs import EnvSpeed, bench_envs, env_speed, mlp_policy, numpy_weights, timed
 from sgf_cli.bench.numpy_ref import mlp_forward, numpy_reference
+from sgf_cli.bench.train import TrainCost, bench_train, expert_batch, timed_round
 from sgf_cli.envs import get_task
 from sgf_cli.envs.base import NETWORK_MIN_ROWS, nearest_first, pairs, sorting_network
 from sgf_cli.errors import SgfError
-from stages.bench import format_table, run_envs
+from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
+from sgf_cli.marl.mappo import MappoConfig
+from sgf_cli.symmetry import dihedral
+from stages.bench import TRAIN_COLUMNS, format_table, format_train_table, run_envs
 
 B = 48
 
@@ -163,3 +169,92 @@ def test_bad_bench_arguments_name_the_parameter(tmp_path, args, kwargs, what):
 def test_every_task_has_a_reference():
     for name in TASK_NAMES:
         assert numpy_reference(get_task(name)).task.name == name
+
+
+# -- sgf bench train ----------------------------------------------------------------------------
+
+TINY_TRAIN = MappoConfig(num_envs=4, rollout_steps=12, epochs=2, minibatches=2, hidden=(16, 16))
+TINY_ADV = AdversarialConfig(disc_steps=2, disc_batch=32)
+TINY_SETS = ["train.num_envs=4", "train.rollout_steps=12", "train.epochs=2", "train.minibatches=2",
+             "train.disc_steps=2", "train.disc_batch=32", "train.n_demos=20", "train.iterations=7"]
+
+
+def test_expert_batch_is_m_transitions_times_the_group():
+    task = get_task("rendezvous", n_agents=3, max_steps=15)
+    plain = expert_batch(task, 20, group=None)
+    aug = expert_batch(task, 20, group=dihedral(4))
+    assert len(plain) == 20 and len(aug) == 8 * 20  # two episodes collected, cut at M
+    assert torch.equal(aug.state[::8], plain.state) and not torch.equal(aug.state[1::8], plain.state)
+    assert len(expert_batch(task, 2, unit="episodes")) == 2 * 15
+
+
+def test_timed_round_is_train_rounds_round():
+    """The benchmark times the loop `sgf train` runs: the same calls in the same order leave the same
+    networks, optimisers and random streams behind (a change to train_round must reach the bench)."""
+    task = get_task("rendezvous", n_agents=2, max_steps=10)
+    expert = expert_batch(task, 20, group=dihedral(4))
+    a, b = (AdversarialTrainer(task, expert, TINY_TRAIN, TINY_ADV, seed=3) for _ in range(2))
+    a.train_round()
+    cost = timed_round(b)
+    assert a.round == b.round == 1
+    for x, y in ((a.mappo.actor, b.mappo.actor), (a.mappo.critic, b.mappo.critic), (a.disc, b.disc)):
+        for (k, p), q in zip(x.state_dict().items(), y.state_dict().values(), strict=True):
+            assert torch.equal(p, q), k
+    assert torch.equal(a.generator.get_state(), b.generator.get_state())
+    assert torch.equal(a.mappo.generator.get_state(), b.mappo.generator.get_state())
+    assert torch.equal(a.mappo.obs, b.mappo.obs)
+    assert cost.total > 0
+
+
+def test_bench_train_phases_are_positive_and_make_up_the_round():
+    task = get_task("rendezvous", n_agents=2, max_steps=10)
+    expert = expert_batch(task, 20, group=dihedral(4))
+    row = bench_train(task, expert, TINY_TRAIN, TINY_ADV, iterations=150, rounds=2, warmup=1)
+    assert isinstance(row, TrainCost) and (row.task, row.n_agents, row.rounds, row.expert_rows) == ("rendezvous", 2,
+                                                                                                    2, 160)
+    phases = [row.collect, row.disc, row.reward, row.update]
+    assert all(math.isfinite(p) and p > 0 for p in phases)
+    assert sum(phases) == pytest.approx(row.total, rel=0.05, abs=2e-3)  # the glue between the calls is all else
+    assert row.total_min <= row.total <= row.total_max
+    assert row.cell == pytest.approx(150 * row.total)
+    assert set(row.as_dict()) >= {"task", "collect", "disc", "reward", "update", "total", "cell", "iterations"}
+    table = format_train_table([row]).splitlines()
+    assert len(table) == 3 and len({len(line) for line in table}) == 1
+
+
+def test_cli_bench_train_prints_the_table_and_writes_csv(monkeypatch, capsys, tmp_path):
+    monkeypatch.chdir(tmp_path)  # the train section's defaults, whatever ./params.yaml holds
+    out = tmp_path / "train.csv"
+    args = ["bench", "train", "--task", "rendezvous", "--agents", "2", "--rounds", "1", "--warmup", "0",
+            "--set", "task.params={max_steps: 10}", "--csv", str(out)]
+    for s in TINY_SETS:
+        args += ["--set", s]
+    code, text, err = run_cli(monkeypatch, capsys, *args)
+    assert code == 0, err
+    lines = text.splitlines()
+    header = next(line for line in lines if line.startswith("task"))
+    for col in TRAIN_COLUMNS:
+        assert col in header
+    row = lines[lines.index(header) + 2].split()
+    assert row[:2] == ["rendezvous", "2"] and float(row[6]) > 0
+    assert "ma-airl variant sad" in text and "M = 20 transitions x 8 D4 images" in text
+    assert "train.iterations = 7 rounds" in text
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 1 and rows[0]["task"] == "rendezvous" and int(rows[0]["iterations"]) == 7
+    assert float(rows[0]["cell"]) == pytest.approx(7 * float(rows[0]["total"]))
+    assert int(rows[0]["expert_rows"]) == 160 and int(rows[0]["threads"]) == 1
+
+
+@pytest.mark.parametrize("args, what", [
+    (["--task", "tag"], "tasks"),
+    (["--agents", "1"], "agents"),
+    (["--agents", "five"], "agents"),
+    (["--rounds", "0"], "rounds"),
+    (["--warmup", "-1"], "warmup"),
+    (["--set", "train.num_envs=0"], "train.num_envs"),
+])
+def test_bench_train_bad_arguments_name_the_parameter(monkeypatch, capsys, tmp_path, args, what):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(monkeypatch, capsys, "bench", "train", "--task", "rendezvous", "--agents", "2", *args)
+    assert code == 2 and err.startswith(f"error: {what}:"), err

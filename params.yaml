@@ -151,19 +151,25 @@ paper:
 # The sample-efficiency study (outputs under study.root; `sgf sweep --study` runs it, `sgf study` reports it):
 # per task, the normalised score against M of every method, demos-to-90% and the symmetry multiplier. Every
 # combination of the lists is a cell; its teams and cells take the params above plus `sets`. The claims are
-# tested (rank test, Holm) only at the M in `confirm`, chosen beforehand on validation seeds in another root:
-# sgf sweep --study --set study.root=docs/results/study-pilot --set 'study.seeds=[100,101]' --set evaluate.seed=777
+# tested (rank test, Holm) only at each task's M in `confirm`, chosen beforehand on validation seeds in another
+# root: sgf sweep --study --set study.root=docs/results/study-pilot --set 'study.seeds=[100,101]' \
+#   --set evaluate.seed=777
 study:
   extent: []                          # [full] adds the study's cells to sgf sweep (what --study does)
   root: docs/results/study            # cells' metrics.json are committed there (models and demos are not)
   tasks: [rendezvous]
   agents: [10]
-  demos: [10, 30, 100, 300, 1000]     # M on a log grid (pursuit: --set 'study.demos=[100,300,1000,2000]')
+  demos:                              # M on a log grid, per task
+    rendezvous: [10, 30, 100, 300, 1000]
+    vicsek: [10, 30, 100, 300, 1000]
+    pursuit: [100, 300, 1000, 2000]
   algos: [ma-airl]
   variants: [none, normal, sad]
   seeds: [0, 1, 2, 3, 4]
-  confirm: [300]                      # chosen on the pilot (seeds 100, 101, eval seed 777) by a rule fixed
-                                      # beforehand: the M of the largest mean score gap S- minus baseline
+  confirm:                            # per task, chosen on its pilot (seeds 100, 101, eval seed 777) by a rule
+    rendezvous: 300                   # fixed beforehand: the M of the largest mean score gap S- minus baseline
+  retrain: []                         # tasks whose cells at the confirmatory M also train a fresh policy on the
+                                      # frozen learned reward (sgf retrain) and score it
   sets: [train_expert.expert=scripted]  # the PD law is the rendezvous expert (MAPPO's equals it: -25.71 vs -25.70)
 
 # sgf report: the paper's tables and main figure from the grid's metrics.

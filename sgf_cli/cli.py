@@ -273,6 +273,30 @@ def train(
 
 
 @app.command()
+def retrain(
+    reward: Annotated[Path, typer.Option(help="A `sgf train` run folder: its learned reward (disc.pt), "
+                                         "frozen.")] = Path("data/model"),
+    out: Annotated[Path, typer.Option(help="Run folder to write (policy.pt, disc.pt, train.json, metrics).")] = Path(
+        "data/retrain"),
+    n_agents: Annotated[int | None, typer.Option(help="Train at this N instead of the reward's (a reward on the "
+                                                 "observation with one shared network only).")] = None,
+    iterations: Annotated[int | None, typer.Option(help="MAPPO rounds (train.iterations).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed (train.seed).")] = None,
+    force: ForceOpt = False,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Train a fresh MAPPO policy on the frozen reward a `sgf train` run learned (no discriminator update, no
+    demonstration) with the train section's generator keys; `sgf evaluate --model OUT` scores it on the true
+    reward. What IRL gives that imitation does not: a reward that teaches from scratch."""
+    from sgf_cli.config import TrainConfig, load
+    from stages import retrain as stage
+
+    cfg = load(TrainConfig, "train", _params(params), set_, iterations=iterations, seed=seed)
+    stage.run(cfg, reward, out, n_agents=n_agents, force=force)
+
+
+@app.command()
 def evaluate(
     model: Annotated[Path, typer.Option(help="A run folder of sgf train.")] = Path("data/model"),
     out: Annotated[Path, typer.Option(help="Folder for metrics.json and the figures.")] = Path("data/eval"),

@@ -152,24 +152,26 @@ VARIANTS = ("none", "normal", "sad")  # none: no symmetry; normal: SGDA only; sa
 
 
 def _grid_lists(section: str, cfg: Any) -> None:
-    """Values of a grid section: known tasks, algorithms and variants; positive counts."""
+    """The lists of a grid section: known tasks, algorithms and variants; positive counts."""
+    for f in dataclasses.fields(cfg):
+        values = getattr(cfg, f.name)
+        if isinstance(values, list) and f.name != "sets":  # --set overrides are checked when applied
+            _grid_list(section, f.name, values)
+
+
+def _grid_list(section: str, name: str, values: list) -> None:
     from sgf_cli.envs import TASKS
 
     allowed = {"tasks": tuple(TASKS), "algos": ALGOS, "variants": VARIANTS, "extent": ("full",),
-               "main_variants": VARIANTS, "count_variants": VARIANTS}
-    for f in dataclasses.fields(cfg):
-        values = getattr(cfg, f.name)
-        if isinstance(values, str) or f.name == "sets":  # a path, or --set overrides (checked when applied)
-            continue
-        if f.name in allowed:
-            bad = [v for v in values if v not in allowed[f.name]]
-            if bad:
-                raise SgfError(f"{section}.{f.name}: unknown {bad[0]!r}; known: {', '.join(allowed[f.name])}")
-        elif any(v < (0 if f.name == "seeds" else 1) for v in values):
-            raise SgfError(f"{section}.{f.name}: values must be {'>= 0' if f.name == 'seeds' else '>= 1'}, "
-                           f"got {values}")
-        if len(set(values)) != len(values):
-            raise SgfError(f"{section}.{f.name}: repeated values in {values}")
+               "main_variants": VARIANTS, "count_variants": VARIANTS, "retrain": tuple(TASKS)}
+    if name in allowed:
+        bad = [v for v in values if v not in allowed[name]]
+        if bad:
+            raise SgfError(f"{section}.{name}: unknown {bad[0]!r}; known: {', '.join(allowed[name])}")
+    elif any(v < (0 if name == "seeds" else 1) for v in values):
+        raise SgfError(f"{section}.{name}: values must be {'>= 0' if name == 'seeds' else '>= 1'}, got {values}")
+    if len(set(values)) != len(values):
+        raise SgfError(f"{section}.{name}: repeated values in {values}")
 
 
 @dataclass(frozen=True)
@@ -223,25 +225,41 @@ class PaperConfig:
 class StudyConfig:
     """The sample-efficiency study under its own root (`sgf sweep --study` runs it, `sgf study` reports it):
     every combination of these lists is a cell, its teams and cells built with the params plus `sets`. Off
-    while extent is []. The claims are tested only at the M of `confirm`, chosen beforehand on validation
-    seeds (another root, other seeds and evaluate.seed), so the report's family of tests stays small."""
+    while extent is []. The claims are tested only at each task's M in `confirm`, chosen beforehand on
+    validation seeds (another root, other seeds and evaluate.seed), so the report's family of tests stays small."""
 
     extent: list[str] = field(default_factory=list)
     root: str = "docs/results/study"
     tasks: list[str] = field(default_factory=lambda: ["rendezvous"])
     agents: list[int] = field(default_factory=lambda: [10])
-    demos: list[int] = field(default_factory=lambda: [10, 30, 100, 300, 1000])
+    demos: dict[str, list[int]] = field(default_factory=lambda: {t: list(m) for t, m in STUDY_DEMOS.items()})
     algos: list[str] = field(default_factory=lambda: ["ma-airl"])
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
-    confirm: list[int] = field(default_factory=lambda: [300])  # chosen on the pilot: see params.yaml
+    confirm: dict[str, int] = field(default_factory=lambda: {"rendezvous": 300})  # chosen on pilots: params.yaml
+    retrain: list[str] = field(default_factory=list)  # tasks whose cells at the confirmatory M also retrain
     sets: list[str] = field(default_factory=lambda: ["train_expert.expert=scripted"])
 
     def __post_init__(self) -> None:
         _grid_lists("study", self)
         if not self.root:
             raise SgfError("study.root: must name a folder")
+        for task in self.tasks:
+            ms = self.demos.get(task)
+            if not isinstance(ms, list) or not ms:
+                raise SgfError(f"study.demos: no list of M for {task!r} (a mapping task: [M, ...])")
+            _grid_list("study", f"demos.{task}", [_coerce(f"study.demos.{task}[{i}]", int, m)
+                                                  for i, m in enumerate(ms)])
+        for task, m in self.confirm.items():  # an M without cells tests nothing, and the page says so
+            _coerce(f"study.confirm.{task}", int, m)
+        extra = [t for t in self.retrain if t not in self.confirm]
+        if extra:
+            raise SgfError(f"study.retrain: {extra[0]!r} has no confirmatory M in study.confirm")
         parse_sets(self.sets)
+
+
+STUDY_DEMOS = {"rendezvous": (10, 30, 100, 300, 1000), "vicsek": (10, 30, 100, 300, 1000),
+               "pursuit": (100, 300, 1000, 2000)}
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ import hashlib
 import json
 import shutil
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -99,6 +99,8 @@ class Cell:
     variant: str
     seed: int
     sets: tuple[str, ...] = ()  # as Team.sets
+    # Also train a fresh policy on the learned reward and score it (sgf retrain) into metrics["retrained"].
+    retrain: bool = field(default=False, metadata={"hash_absent": False})
 
     @property
     def id(self) -> str:
@@ -123,6 +125,14 @@ class Cell:
     @property
     def metrics(self) -> Path:
         return self.dir / "metrics.json"
+
+    @property
+    def retrained(self) -> Path:
+        return self.dir / "retrained"
+
+    @property
+    def retrained_eval(self) -> Path:
+        return self.dir / "retrained-eval"
 
     @property
     def demos_file(self) -> Path:
@@ -165,8 +175,12 @@ def study_cells(study: StudyConfig) -> list[Cell]:
     """The sample-efficiency study's cells under study.root, present only while study.extent is [full]."""
     if not study.extent:
         return []
-    return _product(study.root, study.tasks, study.agents, study.demos, study.algos, study.variants, study.seeds,
-                    tuple(study.sets))
+    cells = []
+    for t in study.tasks:
+        cells += _product(study.root, [t], study.agents, study.demos[t], study.algos, study.variants, study.seeds,
+                          tuple(study.sets))
+    return [replace(c, retrain=True) if c.task in study.retrain and c.demos == study.confirm.get(c.task) else c
+            for c in cells]
 
 
 def study_teams(study: StudyConfig) -> list[Team]:
@@ -224,8 +238,21 @@ class CellJob:
 
 
 def _hash(job: Any) -> str:
-    blob = json.dumps({"sgf": __version__, **dataclasses.asdict(job)}, sort_keys=True, default=str)
+    blob = json.dumps({"sgf": __version__, **_hashed(job)}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _hashed(x: Any) -> Any:
+    """dataclasses.asdict, less every field at its `hash_absent` value: a key added later hashes as if it did
+    not exist while it keeps the behaviour from before, so the cells made before it stay complete."""
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {f.name: _hashed(getattr(x, f.name)) for f in dataclasses.fields(x)
+                if not ("hash_absent" in f.metadata and getattr(x, f.name) == f.metadata["hash_absent"])}
+    if isinstance(x, (list, tuple)):
+        return [_hashed(v) for v in x]
+    if isinstance(x, dict):
+        return {k: _hashed(v) for k, v in x.items()}
+    return x
 
 
 def _task_cfg(params_file, sets, task: str, n: int) -> TaskConfig:
@@ -337,6 +364,8 @@ def run_cell(job: CellJob) -> dict[str, Any]:
     t1 = time.perf_counter()
     metrics = dict(evaluate.run(job.task, job.evaluate, cell.model, cell.eval))
     t2 = time.perf_counter()
+    if cell.retrain:
+        metrics["retrained"] = _retrain(job)
     for k, v in cell.identity().items():
         if k in metrics and metrics[k] != v and k != "seed":
             raise SgfError(f"cell {cell.id}: the evaluation reports {k}={metrics[k]!r}, the cell is {v!r}")
@@ -345,6 +374,20 @@ def run_cell(job: CellJob) -> dict[str, Any]:
                        "train_s": round(t1 - t0, 2), "evaluate_s": round(t2 - t1, 2), "sgf_version": __version__}
     write_json(cell.metrics, metrics)
     return metrics
+
+
+def _retrain(job: CellJob) -> dict[str, Any]:
+    """A fresh policy on the cell's frozen learned reward, with the cell's own budget, scored like the cell."""
+    from stages import evaluate, retrain
+
+    cell = job.cell
+    t0 = time.perf_counter()
+    trained = retrain.run(job.train, cell.model, cell.retrained)
+    t1 = time.perf_counter()
+    m = evaluate.run(job.task, job.evaluate, cell.retrained, cell.retrained_eval)
+    return {"normalized_score": m["normalized_score"], "return_mean": m["return_mean"],
+            "return_std": m["return_std"], "rounds": trained["rounds"], "train_s": round(t1 - t0, 2),
+            "evaluate_s": round(time.perf_counter() - t1, 2)}
 
 
 def clear_cell(cell: Cell) -> None:

@@ -36,14 +36,15 @@ def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out
         raise SgfError(f"evaluate.episodes: must be at least 1, got {cfg.episodes}")
     if cfg.recovery_episodes < 1:
         raise SgfError(f"evaluate.recovery_episodes: must be at least 1, got {cfg.recovery_episodes}")
-    info = _train_info(model)
+    info = read_train_info(model)
     expert_spec = cfg.expert or info.get("expert") or "scripted"
     inputs = (model, expert_spec) if Path(expert_spec).exists() else (model,)  # --out must not hold the expert
     with claim(out, inputs, force=force):
         return _run(task_cfg, cfg, model, Path(out), force, info, expert_spec)
 
 
-def _train_info(model: Path) -> dict:
+def read_train_info(model: Path) -> dict:
+    """What a run folder's train.json says it was trained on (one-line errors for a folder that is not one)."""
     info_path = model / "train.json"
     if not info_path.is_file():
         raise SgfError(f"model: {model} is not a run folder of sgf train (no train.json)")
@@ -107,6 +108,7 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
     metrics = {
         "task": task.name, "n_agents": task.n_agents, "algo": info.get("algo"), "variant": info.get("variant"),
         "demos": info.get("demos"), "demo_unit": info.get("demo_unit"), "seed": info.get("seed"),
+        "policy": "retrained" if info.get("retrained_from") else "adversarial",
         "episodes": cfg.episodes, "expert": expert_spec,
         "return_mean": learned["return_mean"], "return_std": learned["return_std"],
         "expert_return": expert["return_mean"], "expert_return_std": expert["return_std"],

@@ -46,7 +46,7 @@ def run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool = False) ->
 def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[str, Any]:
     runs, _ = find_metrics(inputs)
     runs = [m for m in runs if m["task"] in cfg.tasks and m["n_agents"] in cfg.agents and m["seed"] in cfg.seeds
-            and m["demos"] in cfg.demos and m["algo"] in cfg.algos and m["variant"] in cfg.variants]
+            and m["demos"] in cfg.demos.get(m["task"], []) and m["algo"] in cfg.algos and m["variant"] in cfg.variants]
     if not runs:
         raise SgfError(f"study: no cells of tasks {cfg.tasks} at N = {cfg.agents} under "
                        f"{', '.join(map(str, inputs))} (run `sgf sweep --study` first)")
@@ -58,7 +58,8 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
 
     with atomic_dir(out, force=force) as tmp:
         index = ["# Sample efficiency: where symmetry pays\n",
-                 f"{len(runs)} cells. One page per task; the claims are tested at M = {cfg.confirm} only.\n"]
+                 f"{len(runs)} cells. One page per task; the claims are tested at each task's confirmatory M "
+                 f"only ({', '.join(f'{t}: M = {m}' for t, m in cfg.confirm.items() if t in cfg.tasks)}).\n"]
         for task, n in teams:
             name = f"{task}-n{n}"
             cs = st.curves(runs, task, n)

@@ -84,7 +84,7 @@ def test_the_study_pages(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "pages"
     code, stdout, err = run_cli(monkeypatch, capsys, "study", str(root), "--out", str(out), "--set",
-                                "study.confirm=[100]")
+                                "study.confirm={rendezvous: 100}")
     assert code == 0, err
     page = (out / "rendezvous-n10.md").read_text()
     assert (out / "rendezvous-n10.png").read_bytes()[:4] == b"\x89PNG"
@@ -106,7 +106,7 @@ def test_few_seeds_are_not_shown(tmp_path):
 
     root = tmp_path / "study"
     synthetic_study(root, seeds=(0, 1))
-    res = stage.run(StudyConfig(confirm=[100, 300]), [root], tmp_path / "pages")
+    res = stage.run(StudyConfig(confirm={"rendezvous": 300}), [root], tmp_path / "pages")
     assert res["tests"] and not any(t["holds"] for t in res["tests"])  # 2 v 2 can never reach p < 0.05
     assert "not shown (Δ" in (tmp_path / "pages" / "rendezvous-n10.md").read_text()
 
@@ -120,7 +120,7 @@ def test_no_cells_is_one_line(tmp_path, monkeypatch, capsys):
 
 def test_study_cells_carry_their_overrides(tmp_path):
     params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({"study": {"extent": ["full"], "root": "st", "demos": [30, 100],
+    params.write_text(yaml.safe_dump({"study": {"extent": ["full"], "root": "st", "demos": {"rendezvous": [30, 100]},
                                                 "seeds": [0], "variants": ["none", "sad"]}}))
     teams, cells = expand(params)
     mine = [c for c in cells if c.root == "st"]
@@ -137,12 +137,20 @@ def test_study_config_is_checked():
         StudyConfig(variants=["both"])
     with pytest.raises(SgfError, match="--set: expected section.key=value"):
         StudyConfig(sets=["nonsense"])
+    with pytest.raises(SgfError, match="study.demos: no list of M for 'vicsek'"):
+        StudyConfig(tasks=["rendezvous", "vicsek"], demos={"rendezvous": [10]}, confirm={})
+    with pytest.raises(SgfError, match="study.confirm.rendezvous: expected an integer"):
+        StudyConfig(confirm={"rendezvous": "many"})
+    with pytest.raises(SgfError, match="study.retrain: 'vicsek' has no confirmatory M"):
+        StudyConfig(retrain=["vicsek"])
+    with pytest.raises(SgfError, match=r"study.demos.rendezvous: repeated values"):
+        StudyConfig(demos={"rendezvous": [10, 10]}, confirm={})
 
 
 def test_sweep_study_runs_only_the_study(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     code, out, err = run_cli(monkeypatch, capsys, "sweep", "--study", "--dry-run", "--set", "study.seeds=[0]",
-                             "--set", "study.demos=[100]")
+                             "--set", "study.demos={rendezvous: [100]}")
     assert code == 0, err
     lines = [ln for ln in out.splitlines() if ln.startswith("would run")]
     assert lines and all("docs/results/study" in ln for ln in lines)

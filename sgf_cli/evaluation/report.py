@@ -98,7 +98,8 @@ def compare(method: Sequence[float], baseline: Sequence[float], higher_is_better
 
 
 def is_grid_run(m: Mapping[str, Any]) -> bool:
-    return all(k in m for k in (*RUN_KEY, "return_mean"))
+    """An adversarial run's evaluation (a retrained policy's shares its identity, so it is kept apart)."""
+    return all(k in m for k in (*RUN_KEY, "return_mean")) and m.get("policy", "adversarial") == "adversarial"
 
 
 def is_deploy_run(m: Mapping[str, Any]) -> bool:

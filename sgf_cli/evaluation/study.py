@@ -38,6 +38,7 @@ class Point:
     returns: tuple[float, ...]
     rho: float  # IQM of the learned reward's Pearson correlation with the true one on expert transitions
     train_s: float  # mean wall seconds of a cell's training
+    retrained: tuple[float, ...] = ()  # scores of fresh policies trained on the frozen learned reward
 
 
 Method = tuple[str, str]  # (algo, variant)
@@ -58,9 +59,10 @@ def curves(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int) -> dict[
         scores = _vals(rs, "normalized_score")
         train = [m.get("cell", {}).get("train_s") for m in rs]
         train = [t for t in train if isinstance(t, (int, float))]
+        retrained = _vals([m["retrained"] for m in rs if isinstance(m.get("retrained"), dict)], "normalized_score")
         out.setdefault((a, v), []).append(Point(d, scores, iqm(scores), iqm_ci(scores), _vals(rs, "return_mean"),
                                                 iqm(_vals(rs, "reward_pearson_expert")),
-                                                float(np.mean(train)) if train else math.nan))
+                                                float(np.mean(train)) if train else math.nan, retrained))
     return dict(sorted(out.items(), key=lambda kv: (ALGOS.index(kv[0][0]), VARIANTS.index(kv[0][1]))))
 
 
@@ -108,13 +110,14 @@ def demos_to_text(points: Sequence[Point]) -> str:
     return f"≤ {d}" if d == min(p.demos for p in points) else str(d)
 
 
-def family(runs: Sequence[Mapping[str, Any]], confirm: Sequence[int]) -> dict[tuple, Comparison]:
-    """The study's tests on the normalised score: every claim at every (task, N, confirmatory M, algo) that
-    has both sides, Holm-corrected together. Keyed (task, N, M, algo, method, baseline)."""
+def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int]) -> dict[tuple, Comparison]:
+    """The study's tests on the normalised score: every claim at every (task, N, algo) at the task's
+    confirmatory M that has both sides, Holm-corrected together. Keyed (task, N, M, algo, method, baseline)."""
     g: dict[tuple, list[float]] = {}
     for m in runs:
         v = m.get("normalized_score")
-        if int(m.get("demos", -1)) in confirm and isinstance(v, (int, float)) and math.isfinite(v):
+        if (int(m.get("demos", -1)) == confirm.get(m.get("task"))  # type: ignore[arg-type]
+                and isinstance(v, (int, float)) and math.isfinite(v)):
             g.setdefault((m["task"], m["n_agents"], int(m["demos"]), m["algo"], m["variant"]), []).append(float(v))
     fam: Family = {}
     for (t, n, d, a) in sorted({k[:4] for k in g}):
@@ -149,9 +152,12 @@ def score_table(cs: Mapping[Method, list[Point]], paper: Sequence[PaperValue] = 
             ret = f"{np.mean(p.returns):.1f}" if p.returns else "—"
             rows.append([method_label(a, v), p.demos, len(p.scores), f"{_f(p.iqm)} [{_f(p.ci[0])}, {_f(p.ci[1])}]",
                          ", ".join(f"{x:.2f}" for x in p.scores), ret,
-                         _paper_return(paper, task, n_agents, p.demos, a, v), _f(p.rho), _f(p.train_s, 0)])
+                         _paper_return(paper, task, n_agents, p.demos, a, v), _f(p.rho),
+                         f"{_f(iqm(p.retrained))} (n = {len(p.retrained)})" if p.retrained else "—",
+                         _f(p.train_s, 0)])
     header = ["method", "M", "seeds", "normalised score: IQM [95% CI]", "per seed", "true return (mean)",
-              "true return (paper)", "reward ρ (IQM)", "train wall s / cell (grows with load)"]
+              "true return (paper)", "reward ρ (IQM)", "retrained on the learned reward: score (IQM)",
+              "train wall s / cell (grows with load)"]
     return markdown_table(header, rows)
 
 

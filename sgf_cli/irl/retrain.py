@@ -1,0 +1,51 @@
+"""The learned reward put to work: a fresh MAPPO policy trained on a frozen discriminator's reward.
+
+This is the direct test of what IRL gives that imitation does not (the paper's Proposition 2): if the
+recovered reward is the task's up to shaping, a policy trained on it from scratch, with no discriminator
+update and no demonstration, reaches the expert's true return. The reward is the one the analysis reads
+(`Discriminator.recovered_reward`: AIRL's g, GAIL's logit), never the true one, which is only logged.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from sgf_cli.envs import Task
+from sgf_cli.irl.discriminator import Discriminator, DiscriminatorSpec
+from sgf_cli.irl.trainer import rollout_transitions
+from sgf_cli.marl.mappo import Mappo, MappoConfig, RewardFn, Rollout
+
+
+def learned_reward(disc: Discriminator) -> RewardFn:
+    """The frozen reward of every step of a rollout, [T, B, N]."""
+    disc = disc.eval()
+    for p in disc.parameters():
+        p.requires_grad_(False)
+
+    def reward(rollout: Rollout) -> torch.Tensor:
+        with torch.no_grad():
+            return disc.recovered_reward(rollout_transitions(rollout)).reshape(rollout.reward.shape)
+
+    return reward
+
+
+def transfers_to(source: Task, spec: DiscriminatorSpec, target: Task) -> str | None:
+    """None when a reward trained on `source` can score `target`'s transitions; else why not. A reward on
+    agent i's own observation with one network for all agents scores any N whose observation has the same
+    size; one on the global state, or one network per agent, is tied to the N it was trained at."""
+    if target.name != source.name:
+        return f"it is a reward of {source.name}, not {target.name}"
+    if target.n_agents == source.n_agents:
+        return None
+    if spec.inputs != "obs":
+        return f"it reads the global state of N = {source.n_agents} agents (train.disc_input=state)"
+    if not spec.shared:
+        return f"it has one network per agent, N = {source.n_agents} of them (train.shared_disc=false)"
+    if target.obs_dim != source.obs_dim:
+        return f"an observation has {target.obs_dim} numbers at N = {target.n_agents}, {source.obs_dim} at training"
+    return None
+
+
+def retrainer(task: Task, disc: Discriminator, cfg: MappoConfig, seed: int) -> tuple[Mappo, RewardFn]:
+    """A fresh generator and the frozen reward it trains on: `trainer.train_iteration(reward)` per round."""
+    return Mappo(task, cfg, seed), learned_reward(disc)

@@ -1,0 +1,105 @@
+"""`sgf retrain`: a fresh policy trained on the frozen reward a `sgf train` run learned, scored on the true one.
+
+The generator gets the train section's MAPPO keys and budget (train.iterations rounds of the same size),
+so its score sits beside the adversarial policy's on equal terms. At another N only a reward that can read
+it (`--set train.disc_input=obs --set train.shared_disc=true` at training) is accepted.
+
+DIR: policy.pt, disc.pt (the reward it trained on), train.json (the source run's, with `retrained_from`),
+so `sgf evaluate --model DIR` scores it like any run; metrics.json and learning_curve.png.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import typer
+from tqdm import tqdm
+
+from sgf_cli import __version__
+from sgf_cli.config import TrainConfig
+from sgf_cli.data import file_sha256
+from sgf_cli.envs import TaskParamError, get_task, task_from_params
+from sgf_cli.errors import SgfError
+from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_from_payload, disc_payload
+from sgf_cli.irl.retrain import retrainer, transfers_to
+from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
+from stages.evaluate import read_train_info
+from stages.io import atomic_dir, claim, write_json
+from stages.tracking import plot_curves
+from stages.train import _check, _configs
+
+
+def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | None = None,
+        force: bool = False) -> dict:
+    """reward: a `sgf train` run folder (its disc.pt and train.json). n_agents: score another N than the
+    reward was trained at. force: replace an --out folder sgf did not write."""
+    _check(cfg)
+    mappo, _ = _configs(cfg)
+    reward = Path(reward)
+    info = read_train_info(reward)
+    payload = read_torch_file(reward / "disc.pt", "reward")
+    if not isinstance(payload, dict) or not isinstance(payload.get("task"), dict):
+        raise SgfError(f"reward: {reward / 'disc.pt'} is not an sgf discriminator file")
+    source = task_from_params(payload["task"])
+    target = source
+    if n_agents is not None and n_agents != source.n_agents:
+        try:
+            target = get_task(source.name, **{**source.params(), "n_agents": n_agents})
+        except TaskParamError as e:
+            raise SgfError(f"n_agents: {e}") from None
+    spec = dict(payload.get("spec") or {})
+    spec["hidden"] = tuple(spec.get("hidden", ()))
+    why = transfers_to(source, DiscriminatorSpec(**spec), target)
+    if why is not None:
+        raise SgfError(f"retrain: the reward in {reward} cannot score {target.name} N = {target.n_agents}: {why}")
+    try:
+        disc = disc_from_payload(payload, target)
+    except (ValueError, RuntimeError, KeyError, TypeError) as e:
+        raise SgfError(f"reward: {reward / 'disc.pt'} does not load ({str(e).splitlines()[0]})") from None
+    with claim(Path(out), (reward,), force=force):
+        return _run(cfg, mappo, disc, target, reward, info, Path(out), force)
+
+
+def _run(cfg: TrainConfig, mappo, disc, task, reward: Path, info: dict, out: Path, force: bool) -> dict:
+    trainer, reward_fn = retrainer(task, disc, mappo, cfg.seed)
+    t0 = time.perf_counter()
+    with tqdm(total=cfg.iterations, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
+        for _ in range(cfg.iterations):
+            stats = trainer.train_iteration(reward_fn)
+            bar.update(1)
+            bar.set_postfix(ret=f"{stats['episode_return']:.1f}")
+    seconds = time.perf_counter() - t0
+    hist = trainer.history
+    tail = [h["episode_return"] for h in hist[-10:] if math.isfinite(h["episode_return"])]
+    identity = {k: info.get(k) for k in ("algo", "variant", "demos", "demo_unit")}
+    summary = {"task": task.name, "n_agents": task.n_agents, **identity, "seed": cfg.seed, "rounds": trainer.iteration,
+               "seconds": seconds, "final_true_return": sum(tail) / len(tail) if tail else math.nan,
+               "reward_from": str(reward), "reward_n_agents": disc_trained_n(info)}
+    meta = {"sgf_version": __version__, "stage": "retrain", "retrained_from": str(reward),
+            "reward_sha256": file_sha256(reward / "disc.pt")}
+    with atomic_dir(out, force=force) as tmp:
+        save_policy(tmp / "policy.pt", trainer.actor, task, meta)
+        write_torch_file(disc_payload(disc), tmp / "disc.pt")
+        train_info = {**info, "n_agents": task.n_agents, "seed": cfg.seed, "task_params": {"name": task.name,
+                      **task.params()}, "retrained_from": str(reward), "retrain_config": asdict(cfg),
+                      "sgf_version": __version__}
+        if task.n_agents != disc_trained_n(info):
+            train_info["expert"] = "scripted"  # the recorded expert plays the training N: the task's law scores it
+        (tmp / "train.json").write_text(json.dumps(train_info, indent=2, default=str) + "\n")
+        write_json(tmp / "metrics.json", summary)
+        plot_curves(hist, tmp / "learning_curve.png", title=f"retrained on the reward of {reward.name}",
+                    panels=(("episode_return", "true return (logged, not trained on)"),
+                            ("reward_mean", "learned reward per step")))
+    typer.echo(f"wrote {out}: {trainer.iteration} rounds on the frozen reward of {reward} in {seconds:.0f} s, "
+               f"true return (last rounds) {summary['final_true_return']:.2f}")
+    return summary
+
+
+def disc_trained_n(info: dict) -> int | None:
+    n = info.get("n_agents")
+    return int(n) if isinstance(n, int) else None
+

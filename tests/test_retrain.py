@@ -1,0 +1,109 @@
+"""`sgf retrain`: a fresh policy on the frozen learned reward, scored like any run; refused where the
+reward cannot read the N asked for; a study cell at its confirmatory M carries the retrained score."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from sgf_cli.config import AugmentConfig, CollectConfig, EvaluateConfig, TaskConfig, TrainConfig
+from sgf_cli.envs import get_task
+from sgf_cli.irl.discriminator import disc_from_payload
+from sgf_cli.irl.retrain import learned_reward
+from sgf_cli.irl.trainer import rollout_transitions
+from sgf_cli.marl.mappo import Mappo, MappoConfig
+from stages import augment, collect, evaluate, retrain, train
+
+TASK = TaskConfig(name="rendezvous", n_agents=3, params={"max_steps": 30})
+TINY = TrainConfig(n_demos=60, iterations=2, num_envs=8, rollout_steps=30, epochs=2, minibatches=2, disc_steps=2,
+                   disc_batch=64, checkpoint_every=1)
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("retrain")
+    collect.run(TASK, CollectConfig(expert="scripted", episodes=12, seed=1), d / "demos.parquet")
+    augment.run(AugmentConfig(), d / "demos.parquet", d / "aug.parquet", None)
+    train.run(TASK, TINY, d / "aug.parquet", d / "state")
+    train.run(TASK, replace(TINY, disc_input="obs", shared_disc=True), d / "aug.parquet", d / "obs-shared")
+    return {"state": d / "state", "obs-shared": d / "obs-shared"}
+
+
+def _weights(path: Path) -> dict[str, torch.Tensor]:
+    return torch.load(path, weights_only=True)["state_dict"]
+
+
+def test_retrain_writes_a_run_that_evaluate_scores(models, tmp_path):
+    out = tmp_path / "retrained"
+    res = retrain.run(replace(TINY, iterations=3, seed=5), models["state"], out)
+    assert res["rounds"] == 3 and res["n_agents"] == 3 and res["variant"] == "sad"
+    info = json.loads((out / "train.json").read_text())
+    assert info["retrained_from"] == str(models["state"]) and info["seed"] == 5
+    for k, v in _weights(models["state"] / "disc.pt").items():  # the reward it trained on, unchanged
+        assert torch.equal(v, _weights(out / "disc.pt")[k]), k
+    src, new = _weights(models["state"] / "policy.pt"), _weights(out / "policy.pt")
+    assert any(not torch.equal(src[k], new[k]) for k in src)  # a fresh policy, not the adversarial one
+    m = evaluate.run(None, EvaluateConfig(episodes=4, recovery_episodes=1), out, tmp_path / "eval")
+    assert m["policy"] == "retrained" and m["episodes"] == 4 and "normalized_score" in m
+    from sgf_cli.evaluation.report import is_grid_run
+
+    assert not is_grid_run(m)  # a report of the grid never counts it as the cell's adversarial policy
+
+
+def test_the_reward_it_trains_on_is_the_learned_one(models):
+    task = get_task("rendezvous", n_agents=3, max_steps=30)
+    disc = disc_from_payload(torch.load(models["state"] / "disc.pt", weights_only=True), task)
+    trainer = Mappo(task, MappoConfig(num_envs=4, rollout_steps=30), seed=0)
+    rollout = trainer.collect()
+    got = learned_reward(disc)(rollout)
+    want = disc.recovered_reward(rollout_transitions(rollout)).reshape(rollout.reward.shape)
+    assert torch.allclose(got, want) and not torch.allclose(got, rollout.reward)
+    assert not any(p.requires_grad for p in disc.parameters())  # frozen: nothing can train it
+
+
+def test_another_n_only_for_a_reward_that_reads_it(models, tmp_path, monkeypatch, capsys):
+    from cli_support import run_cli
+
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(monkeypatch, capsys, "retrain", "--reward", str(models["state"]), "--out", "r5",
+                           "--n-agents", "5", "--iterations", "1")
+    assert code != 0 and "global state of N = 3" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r5").exists()
+    same_size = get_task("rendezvous", n_agents=5).obs_dim == get_task("rendezvous", n_agents=3).obs_dim
+    code, _, err = run_cli(monkeypatch, capsys, "retrain", "--reward", str(models["obs-shared"]), "--out", "r5",
+                           "--n-agents", "5", "--iterations", "1", "--set", "train.num_envs=4",
+                           "--set", "train.rollout_steps=20")
+    if same_size:
+        assert code == 0, err
+        assert json.loads((tmp_path / "r5" / "metrics.json").read_text())["n_agents"] == 5
+    else:
+        assert code != 0 and "observation has" in err
+
+
+def test_a_study_cell_at_the_confirmatory_m_is_retrained(tmp_path, monkeypatch):
+    from test_sweep import tiny_params
+
+    from sgf_cli.config import SweepConfig
+    from stages import sweep
+
+    monkeypatch.chdir(tmp_path)
+    params = tiny_params(tmp_path / "params.yaml", [20], ["sad"])
+    p = yaml.safe_load(params.read_text())
+    p["study"].update(root="st", tasks=["rendezvous"], agents=[3], demos={"rendezvous": [20, 30]}, algos=["ma-gail"],
+                      variants=["sad"], seeds=[0], confirm={"rendezvous": 20}, retrain=["rendezvous"], sets=[])
+    params.write_text(yaml.safe_dump(p, sort_keys=False))
+    from stages import study
+
+    cells = study.cells(params, None)
+    assert [c.retrain for c in cells] == [True, False]  # only at the confirmatory M
+    res = sweep.run(params, [], SweepConfig(jobs=1), cells=cells)
+    assert not res.failed, res.failed
+    m20 = json.loads(Path("st/cells/rendezvous-n3-m20-ma-gail-sad-s0/metrics.json").read_text())
+    m30 = json.loads(Path("st/cells/rendezvous-n3-m30-ma-gail-sad-s0/metrics.json").read_text())
+    assert set(m20["retrained"]) >= {"normalized_score", "return_mean", "rounds"} and m20["retrained"]["rounds"] == 2
+    assert "retrained" not in m30

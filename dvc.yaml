@@ -176,6 +176,8 @@ stages:
       - train.disc_input
       - train.gail_reward
       - train.state_only
+      - train.plateau_window
+      - train.plateau_tol
       - train.checkpoint_every
       - evaluate
     outs:

@@ -85,6 +85,9 @@ train:
                                       # (o, a, o'), from which rendezvous is learnt with 10 transitions
   gail_reward: logit                  # logit: log D - log(1-D) | neg_log: -log(1-D)
   state_only: false                   # AIRL: reward g(o) instead of g(o, a)
+  plateau_window: 0                   # stop before `iterations` once the true return's moving average over this
+                                      # many rounds has not improved on its earlier best for as many rounds; 0: off
+  plateau_tol: 0.05                   # ...by more than this fraction of the range the average has covered
   checkpoint_every: 10
   seed: 0
 

@@ -251,6 +251,9 @@ def train(
     demo_unit: Annotated[str | None, typer.Option(help="What M counts: transitions (the paper's M) | episodes "
                                                   "(train.demo_unit).")] = None,
     iterations: Annotated[int | None, typer.Option(help="Adversarial rounds (train.iterations).")] = None,
+    plateau_window: Annotated[int | None, typer.Option(help="Stop early once the true return's moving average "
+                                                       "over this many rounds has plateaued; 0: off "
+                                                       "(train.plateau_window).")] = None,
     disc_steps: Annotated[int | None, typer.Option(help="Discriminator steps per round (train.disc_steps).")] = None,
     disc_batch: Annotated[int | None, typer.Option(help="Transitions per side per discriminator step "
                                                    "(train.disc_batch).")] = None,
@@ -267,7 +270,8 @@ def train(
     from stages import train as stage
 
     cfg = load(TrainConfig, "train", _params(params), set_, algo=algo, sgda=sgda, sad=sad, n_demos=n_demos,
-               demo_unit=demo_unit, iterations=iterations, disc_steps=disc_steps, disc_batch=disc_batch,
+               demo_unit=demo_unit, iterations=iterations, plateau_window=plateau_window,
+               disc_steps=disc_steps, disc_batch=disc_batch,
                num_envs=num_envs, seed=seed)
     stage.run(_task_cfg(params, set_, task, n_agents), cfg, demos, out, resume=resume, force=force)
 

@@ -100,6 +100,10 @@ class TrainConfig:
     disc_input: str = "state"  # state: the paper's D_i(s, a_i, s') on the global state | obs: agent i's (o, a, o')
     gail_reward: str = "logit"  # logit: log D - log(1-D) | neg_log: -log(1-D)
     state_only: bool = False  # AIRL: reward g(o) instead of g(o, a)
+    # Stop before `iterations` once the true return's moving average has plateaued (sgf_cli.irl.plateau); the
+    # cells made before these keys existed ran the whole budget, so they hash as absent while off.
+    plateau_window: int = field(default=0, metadata={"hash_absent": 0})
+    plateau_tol: float = field(default=0.05, metadata={"hash_absent": 0.05})
     checkpoint_every: int = 10
     seed: int = 0
 

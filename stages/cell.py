@@ -360,7 +360,7 @@ def run_cell(job: CellJob) -> dict[str, Any]:
                        f"train_expert, collect, augment for {cell.team.name})")
     cell.metrics.unlink(missing_ok=True)  # from here on the cell is not complete
     t0 = time.perf_counter()
-    train.run(job.task, job.train, demos, cell.model)
+    trained = train.run(job.task, job.train, demos, cell.model)
     t1 = time.perf_counter()
     metrics = dict(evaluate.run(job.task, job.evaluate, cell.model, cell.eval))
     t2 = time.perf_counter()
@@ -370,6 +370,7 @@ def run_cell(job: CellJob) -> dict[str, Any]:
         if k in metrics and metrics[k] != v and k != "seed":
             raise SgfError(f"cell {cell.id}: the evaluation reports {k}={metrics[k]!r}, the cell is {v!r}")
     metrics.update(cell.identity())
+    metrics.update(rounds_used=trained["rounds_used"], stopped_by=trained["stopped_by"])
     metrics["cell"] = {"id": cell.id, "root": cell.root, "config_hash": job.hash, "team_hash": job.team_hash,
                        "train_s": round(t1 - t0, 2), "evaluate_s": round(t2 - t1, 2), "sgf_version": __version__}
     write_json(cell.metrics, metrics)

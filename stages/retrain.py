@@ -30,7 +30,7 @@ from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from stages.evaluate import read_train_info
 from stages.io import atomic_dir, claim, write_json
 from stages.tracking import plot_curves
-from stages.train import _check, _configs
+from stages.train import _check, _configs, plateau
 
 
 def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | None = None,
@@ -38,6 +38,7 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
     """reward: a `sgf train` run folder (its disc.pt and train.json). n_agents: score another N than the
     reward was trained at. force: replace an --out folder sgf did not write."""
     _check(cfg)
+    plateau(cfg)
     mappo, _ = _configs(cfg)
     reward = Path(reward)
     info = read_train_info(reward)
@@ -66,9 +67,10 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
 
 def _run(cfg: TrainConfig, mappo, disc, task, reward: Path, info: dict, out: Path, force: bool) -> dict:
     trainer, reward_fn = retrainer(task, disc, mappo, cfg.seed)
+    stop = plateau(cfg)  # the adversarial run's rule, on this run's own true return
     t0 = time.perf_counter()
     with tqdm(total=cfg.iterations, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
-        for _ in range(cfg.iterations):
+        while trainer.iteration < cfg.iterations and not stop.reached([h["episode_return"] for h in trainer.history]):
             stats = trainer.train_iteration(reward_fn)
             bar.update(1)
             bar.set_postfix(ret=f"{stats['episode_return']:.1f}")

@@ -26,6 +26,7 @@ from sgf_cli.data import file_sha256, read_demos, read_meta
 from sgf_cli.errors import SgfError
 from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_payload
+from sgf_cli.irl.plateau import Plateau
 from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
@@ -33,7 +34,7 @@ from stages.io import atomic_file, claim, partial_dir, replace_dir, write_json
 from stages.tracking import Tracker, plot_curves
 
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
-RESUMABLE = {"iterations", "checkpoint_every"}
+RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol"}
 VARIANTS = {(False, False): "none", (True, False): "normal", (True, True): "sad", (False, True): "sad-only"}
 
 
@@ -73,6 +74,13 @@ def expert_batch(task, demos_path: Path, cfg: TrainConfig) -> tuple[TransitionBa
     return batch, info
 
 
+def plateau(cfg: TrainConfig) -> Plateau:
+    try:
+        return Plateau(cfg.plateau_window, cfg.plateau_tol)
+    except ValueError as e:
+        raise SgfError(f"train.{e}") from None
+
+
 def _configs(cfg: TrainConfig) -> tuple[MappoConfig, AdversarialConfig]:
     """The library's configs of a run; their own range checks become one-line errors naming the key."""
     try:
@@ -93,6 +101,7 @@ def run(task_cfg: TaskConfig, cfg: TrainConfig, demos: str | Path, out: str | Pa
         force: bool = False) -> dict:
     """force: replace an --out folder sgf did not write."""
     _check(cfg)
+    plateau(cfg)
     mappo, adv = _configs(cfg)
     task = make_task(task_cfg)
     demos, out = Path(demos), Path(out)
@@ -127,8 +136,10 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
     steps_done = 0
     bar = tqdm(total=cfg.iterations, initial=trainer.round, desc=f"train {cfg.algo} {variant_of(cfg)}",
                unit="round", leave=False)
+    stop = plateau(cfg)
+    converged = lambda: stop.reached([h["true_return"] for h in trainer.history])  # noqa: E731
     try:
-        while trainer.round < cfg.iterations:
+        while trainer.round < cfg.iterations and not converged():
             try:
                 stats = trainer.train_round()
             except FloatingPointError as e:
@@ -139,7 +150,7 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
             bar.update(1)
             bar.set_postfix(ret=f"{stats['true_return']:.1f}", acc_e=f"{stats['disc_acc_expert']:.2f}",
                             acc_g=f"{stats['disc_acc_generated']:.2f}")
-            if trainer.round % cfg.checkpoint_every == 0 or trainer.round == cfg.iterations:
+            if trainer.round % cfg.checkpoint_every == 0 or trainer.round == cfg.iterations or converged():
                 with atomic_file(ckpt) as tmp:
                     write_torch_file({"identity": identity, "config": asdict(cfg),
                                       "demos_sha256": demos_info["sha256"], "trainer": trainer.state_dict()}, tmp)
@@ -167,7 +178,8 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
             demos_info: dict, seconds: float, force: bool) -> dict:
     hist = trainer.history
     tail = [h["true_return"] for h in hist[-10:] if math.isfinite(h["true_return"])]
-    summary = {**identity, "rounds": trainer.round, "seconds": seconds,
+    summary = {**identity, "rounds": trainer.round, "seconds": seconds, "rounds_used": trainer.round,
+               "stopped_by": "plateau" if trainer.round < cfg.iterations else "budget",
                "final_true_return": sum(tail) / len(tail) if tail else math.nan,
                "agent_steps_per_s": hist[-1]["agent_steps_per_s"] if hist and "agent_steps_per_s" in hist[-1]
                else math.nan, "disc_acc_expert": hist[-1]["disc_acc_expert"] if hist else math.nan,

@@ -178,6 +178,9 @@ stages:
       - train.state_only
       - train.plateau_window
       - train.plateau_tol
+      - train.bc_steps
+      - train.bc_batch
+      - train.bc_lr
       - train.checkpoint_every
       - evaluate
     outs:

@@ -62,7 +62,7 @@ augment:
 # sgf train: MA-GAIL / MA-AIRL with a MAPPO generator. The grid's cells take algo, sgda, sad, n_demos
 # and seed from the cell and everything else (the per-cell budget) from here.
 train:
-  algo: ma-airl                       # ma-gail | ma-airl
+  algo: ma-airl                       # ma-gail | ma-airl | bc (behaviour cloning: the reference, no reward)
   sgda: true                          # learn from the augmented demos file (SGDA); false: the original file
   sad: true                           # symmetry-aware discriminator loss L + L_S
   n_demos: 100                        # M: joint transitions (or episodes, see demo_unit) taken from the file's start
@@ -88,6 +88,9 @@ train:
   plateau_window: 0                   # stop before `iterations` once the true return's moving average over this
                                       # many rounds has not improved on its earlier best for as many rounds; 0: off
   plateau_tol: 0.05                   # ...by more than this fraction of the range the average has covered
+  bc_steps: 2000                      # algo bc: minibatch steps of the actor's mean onto the demo actions
+  bc_batch: 512                       # per-agent rows per step
+  bc_lr: 0.001
   checkpoint_every: 10
   seed: 0
 

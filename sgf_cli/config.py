@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 import yaml
 
 from sgf_cli.errors import SgfError
+from sgf_cli.methods import ADVERSARIAL, ALGOS, VARIANTS
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ class AugmentConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    algo: str = "ma-airl"  # ma-gail | ma-airl
+    algo: str = "ma-airl"  # ma-gail | ma-airl | bc
     sgda: bool = True  # learn from the augmented demos file (SGDA); false: the original file
     sad: bool = True  # symmetry-aware discriminator loss L + L_S
     n_demos: int = 100  # M: joint transitions (or episodes, see demo_unit) taken from the file's start
@@ -104,6 +105,10 @@ class TrainConfig:
     # cells made before these keys existed ran the whole budget, so they hash as absent while off.
     plateau_window: int = field(default=0, metadata={"hash_absent": 0})
     plateau_tol: float = field(default=0.05, metadata={"hash_absent": 0.05})
+    # Behaviour cloning (algo bc): minibatch steps, batch and learning rate of the fit (absent as the others).
+    bc_steps: int = field(default=2000, metadata={"hash_absent": 2000})
+    bc_batch: int = field(default=512, metadata={"hash_absent": 512})
+    bc_lr: float = field(default=1e-3, metadata={"hash_absent": 1e-3})
     checkpoint_every: int = 10
     seed: int = 0
 
@@ -151,8 +156,6 @@ class DeployConfig:
             raise SgfError(f"deploy.url: expected ws://HOST:PORT (or wss://), got {self.url!r}")
 
 
-ALGOS = ("ma-gail", "ma-airl")
-VARIANTS = ("none", "normal", "sad")  # none: no symmetry; normal: SGDA only; sad: SGDA + SAD (the S- method)
 
 
 def _grid_lists(section: str, cfg: Any) -> None:
@@ -186,7 +189,7 @@ class GridConfig:
     tasks: list[str] = field(default_factory=lambda: ["rendezvous"])
     agents: list[int] = field(default_factory=lambda: [5])
     demos: list[int] = field(default_factory=lambda: [100])  # M, joint transitions (train.demo_unit)
-    algos: list[str] = field(default_factory=lambda: list(ALGOS))
+    algos: list[str] = field(default_factory=lambda: list(ADVERSARIAL))
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     seeds: list[int] = field(default_factory=lambda: [0, 1])
 
@@ -201,7 +204,7 @@ class PaperConfig:
 
     extent: list[str] = field(default_factory=list)
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
-    algos: list[str] = field(default_factory=lambda: list(ALGOS))
+    algos: list[str] = field(default_factory=lambda: list(ADVERSARIAL))
     agents: list[int] = field(default_factory=lambda: [5, 10, 15, 20])  # teams: every task x these N
     main_agents: list[int] = field(default_factory=lambda: [10])  # main figure + ablation
     main_variants: list[str] = field(default_factory=lambda: list(VARIANTS))

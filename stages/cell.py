@@ -27,7 +27,6 @@ import typer
 
 from sgf_cli import __version__
 from sgf_cli.config import (
-    ALGOS,
     VARIANTS,
     AugmentConfig,
     CollectConfig,
@@ -41,14 +40,13 @@ from sgf_cli.config import (
     load,
 )
 from sgf_cli.errors import SgfError
+from sgf_cli.methods import ALGOS, VARIANT_FLAGS, has_variant
 from stages.io import write_json
 
 GRID_ROOT = "data/grid"
 PAPER_ROOT = "data/paper"
 TASK_ORDER = ("rendezvous", "pursuit", "vicsek")
 
-# What the variant means for training (the contract of `sgf train`): demos file, SGDA, SAD.
-VARIANT_FLAGS = {"none": (False, False), "normal": (True, False), "sad": (True, True)}
 
 
 @dataclass(frozen=True, order=True)
@@ -148,7 +146,9 @@ class Cell:
 
 
 def _product(root: str, tasks, agents, demos, algos, variants, seeds, sets: tuple[str, ...] = ()) -> list[Cell]:
+    """Every combination of methods that exists (bc has no SAD)."""
     return [Cell(root, t, n, m, a, v, s, sets) for t in tasks for a in algos for v in variants for m in demos
+            if has_variant(a, v)
             for n in agents for s in seeds]
 
 

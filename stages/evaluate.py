@@ -18,7 +18,7 @@ from sgf_cli.data import collect
 from sgf_cli.envs import task_from_params
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation.figures import plot_landscape, plot_returns
-from sgf_cli.evaluation.reward import correlation, reward_landscape
+from sgf_cli.evaluation.reward import Correlation, correlation, reward_landscape
 from sgf_cli.evaluation.rollout import random_policy, rollout
 from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import disc_from_payload
@@ -81,7 +81,8 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
     task = task_from_params(task_params)
     if task_cfg is not None:
         check_task(task_params, make_task(task_cfg), f"model: {model}")
-    disc = disc_from_payload(read_torch_file(model / "disc.pt", "model"), task)
+    # Behaviour cloning learns no reward: its run has no discriminator, and no reward to recover.
+    disc = None if info.get("algo") == "bc" else disc_from_payload(read_torch_file(model / "disc.pt", "model"), task)
 
     learned_pol = actor_policy(actor)
     if not cfg.expert:
@@ -99,11 +100,14 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
     ex_demos, _ = collect(task, load_policy(expert_spec, task, seed=s2), k, s2, {})
     ot_demos = [collect(task, p, k, s2 + i + 1, {})[0] for i, p in enumerate((rand_pol, learned_pol))]
     ex_true, ot_true = ex_demos.reward, torch.cat([d.reward for d in ot_demos])
-    with torch.no_grad():
-        r_ex = disc.recovered_reward(TransitionBatch.from_demos(ex_demos, task))
-        r_ot = disc.recovered_reward(TransitionBatch.cat([TransitionBatch.from_demos(d, task) for d in ot_demos]))
-    c_ex, c_ot = correlation(r_ex, ex_true), correlation(r_ot, ot_true)
-    both = correlation(torch.cat([r_ex, r_ot]), torch.cat([ex_true, ot_true]))
+    if disc is None:
+        c_ex = c_ot = both = Correlation(math.nan, math.nan, 0)
+    else:
+        with torch.no_grad():
+            r_ex = disc.recovered_reward(TransitionBatch.from_demos(ex_demos, task))
+            r_ot = disc.recovered_reward(TransitionBatch.cat([TransitionBatch.from_demos(d, task) for d in ot_demos]))
+        c_ex, c_ot = correlation(r_ex, ex_true), correlation(r_ot, ot_true)
+        both = correlation(torch.cat([r_ex, r_ot]), torch.cat([ex_true, ot_true]))
 
     metrics = {
         "task": task.name, "n_agents": task.n_agents, "algo": info.get("algo"), "variant": info.get("variant"),
@@ -125,12 +129,13 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
     # The paper's reward landscape: one agent's learned reward over its actions, at a held-out expert state.
     row = int(min(len(ex_demos) - 1, 10))  # early in an episode, while the agents are still apart
     state = task.state_from_vector(ex_demos.state[row : row + 1], ex_demos.step[row : row + 1].long())
-    axis, land = reward_landscape(disc, task, state, 0, ex_demos.action[row : row + 1].clone())
+    landscape = None if disc is None else reward_landscape(disc, task, state, 0, ex_demos.action[row : row + 1].clone())
     label = f"{info.get('algo')} {info.get('variant')} M={info.get('demos')}"
     with atomic_dir(out, force=force) as tmp:
         write_json(tmp / "metrics.json", metrics)
-        plot_landscape(tmp / "reward_landscape.png", axis, land, ex_demos.action[row, 0].numpy(),
-                       state, task, f"learned reward of agent 0 ({label})")
+        if landscape is not None:
+            plot_landscape(tmp / "reward_landscape.png", *landscape, ex_demos.action[row, 0].numpy(),
+                           state, task, f"learned reward of agent 0 ({label})")
         plot_returns(tmp / "returns.png", {"learned": learned, "expert": expert, "random": rand},
                      f"{task.name} N={task.n_agents}: true return over {cfg.episodes} episodes")
     typer.echo(f"{task.name} N={task.n_agents} {label}: return {learned['return_mean']:.2f} ± "

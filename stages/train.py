@@ -17,10 +17,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import torch
 import typer
 from tqdm import tqdm
 
-from sgf_cli import __version__
+from sgf_cli import __version__, methods
 from sgf_cli.config import TaskConfig, TrainConfig, make_task
 from sgf_cli.data import file_sha256, read_demos, read_meta
 from sgf_cli.errors import SgfError
@@ -28,27 +29,28 @@ from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_payload
 from sgf_cli.irl.plateau import Plateau
 from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
+from sgf_cli.marl.bc import BcConfig, behaviour_clone
 from sgf_cli.marl.mappo import MappoConfig
-from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
-from stages.io import atomic_file, claim, partial_dir, replace_dir, write_json
+from sgf_cli.marl.policy import GaussianActor, read_torch_file, save_policy, write_torch_file
+from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_json
 from stages.tracking import Tracker, plot_curves
 
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
 RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol"}
-VARIANTS = {(False, False): "none", (True, False): "normal", (True, True): "sad", (False, True): "sad-only"}
-
-
 def variant_of(cfg: TrainConfig) -> str:
-    return VARIANTS[(cfg.sgda, cfg.sad)]
+    return methods.variant_of(cfg.sgda, cfg.sad)
 
 
 def _check(cfg: TrainConfig) -> None:
-    if cfg.algo not in ("ma-gail", "ma-airl"):
-        raise SgfError(f"train.algo: expected ma-gail or ma-airl, got {cfg.algo!r}")
+    if cfg.algo not in ("ma-gail", "ma-airl", "bc"):
+        raise SgfError(f"train.algo: expected ma-gail, ma-airl or bc, got {cfg.algo!r}")
+    if cfg.algo == "bc" and cfg.sad:
+        raise SgfError("train.sad: bc has no discriminator for SAD to act on (pass --no-sad; --sgda clones the "
+                       "augmented demos)")
     if cfg.demo_unit not in ("transitions", "episodes"):
         raise SgfError(f"train.demo_unit: expected transitions or episodes, got {cfg.demo_unit!r}")
     for name in ("n_demos", "iterations", "num_envs", "rollout_steps", "epochs", "minibatches", "hidden",
-                 "disc_steps", "disc_batch", "disc_hidden", "checkpoint_every"):
+                 "disc_steps", "disc_batch", "disc_hidden", "checkpoint_every", "bc_steps", "bc_batch"):
         if getattr(cfg, name) < 1:
             raise SgfError(f"train.{name}: must be at least 1, got {getattr(cfg, name)}")
     if cfg.disc_input not in ("obs", "state"):
@@ -81,12 +83,15 @@ def plateau(cfg: TrainConfig) -> Plateau:
         raise SgfError(f"train.{e}") from None
 
 
-def _configs(cfg: TrainConfig) -> tuple[MappoConfig, AdversarialConfig]:
-    """The library's configs of a run; their own range checks become one-line errors naming the key."""
+def _configs(cfg: TrainConfig) -> tuple[MappoConfig, AdversarialConfig | None]:
+    """The library's configs of a run (bc has no discriminator); their own range checks become one-line
+    errors naming the key."""
     try:
         mappo = MappoConfig(num_envs=cfg.num_envs, rollout_steps=cfg.rollout_steps, epochs=cfg.epochs,
                             minibatches=cfg.minibatches, lr=cfg.lr, entropy_coef=cfg.entropy_coef,
                             hidden=(cfg.hidden, cfg.hidden))
+        if cfg.algo == "bc":
+            return mappo, None
         spec = DiscriminatorSpec(algo=cfg.algo, hidden=(cfg.disc_hidden, cfg.disc_hidden), shared=cfg.shared_disc,
                                  inputs=cfg.disc_input, gail_reward=cfg.gail_reward, state_only=cfg.state_only,
                                  gamma=mappo.gamma)
@@ -106,15 +111,53 @@ def run(task_cfg: TaskConfig, cfg: TrainConfig, demos: str | Path, out: str | Pa
     task = make_task(task_cfg)
     demos, out = Path(demos), Path(out)
     with claim(out, (demos,), force=force):
+        if adv is None:
+            return _clone(task, cfg, mappo, demos, out, force)
         return _train(task, cfg, mappo, adv, demos, out, resume, force)
+
+
+def _clone(task, cfg: TrainConfig, mappo: MappoConfig, demos: Path, out: Path, force: bool) -> dict:
+    """Behaviour cloning: the policy file a run folder holds, no discriminator (it learns no reward)."""
+    try:
+        bc = BcConfig(cfg.bc_steps, cfg.bc_batch, cfg.bc_lr)
+    except ValueError as e:
+        raise SgfError(f"train.{e}") from None
+    expert, demos_info = expert_batch(task, demos, cfg)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    actor = GaussianActor(task.obs_dim, task.act_dim, mappo.hidden, mappo.log_std_init, gen)
+    t0 = time.perf_counter()
+    fit = behaviour_clone(actor, expert.obs, expert.action, bc, gen)
+    identity = _identity(task, cfg)
+    summary = {**identity, "rounds": 0, "rounds_used": 0, "stopped_by": "budget", "seconds": time.perf_counter() - t0,
+               **fit}
+    meta = {"sgf_version": __version__, "stage": "train", **identity, "demos_sha256": demos_info["sha256"]}
+    with atomic_dir(out, force=force) as tmp:
+        save_policy(tmp / "policy.pt", actor, task, meta)
+        _write_info(tmp, task, cfg, identity, demos_info)
+        write_json(tmp / "metrics.json", summary)
+    typer.echo(f"wrote {out}: behaviour cloning on {demos_info['rows']} demo rows in {summary['seconds']:.1f} s, "
+               f"fit MSE {fit['bc_mse']:.4f}")
+    return summary
+
+
+def _identity(task, cfg: TrainConfig) -> dict:
+    return {"task": task.name, "n_agents": task.n_agents, "algo": cfg.algo, "variant": variant_of(cfg),
+            "demos": cfg.n_demos, "demo_unit": cfg.demo_unit, "seed": cfg.seed}
+
+
+def _write_info(folder: Path, task, cfg: TrainConfig, identity: dict, demos_info: dict) -> None:
+    """train.json: what was trained on what (evaluate reads the expert from it)."""
+    expert_spec = demos_info["producer"].get("expert", "scripted")
+    (folder / "train.json").write_text(json.dumps({**identity, "config": asdict(cfg), "task_params": {
+        "name": task.name, **task.params()}, "demos_file": demos_info, "expert": expert_spec,
+        "sgf_version": __version__}, indent=2, default=str) + "\n")
 
 
 def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, demos: Path, out: Path,
            resume: bool, force: bool) -> dict:
     expert, demos_info = expert_batch(task, demos, cfg)
     work = partial_dir(out)
-    identity = {"task": task.name, "n_agents": task.n_agents, "algo": cfg.algo, "variant": variant_of(cfg),
-                "demos": cfg.n_demos, "demo_unit": cfg.demo_unit, "seed": cfg.seed}
+    identity = _identity(task, cfg)
     trainer = AdversarialTrainer(task, expert, mappo, adv, seed=cfg.seed)
     ckpt = work / "checkpoint.pt"
     if resume:
@@ -187,10 +230,7 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
     meta = {"sgf_version": __version__, "stage": "train", **identity, "demos_sha256": demos_info["sha256"]}
     save_policy(work / "policy.pt", trainer.mappo.actor, task, meta)
     write_torch_file(disc_payload(trainer.disc), work / "disc.pt")
-    expert_spec = demos_info["producer"].get("expert", "scripted")
-    (work / "train.json").write_text(json.dumps({**identity, "config": asdict(cfg), "task_params": {
-        "name": task.name, **task.params()}, "demos_file": demos_info, "expert": expert_spec,
-        "sgf_version": __version__}, indent=2, default=str) + "\n")
+    _write_info(work, task, cfg, identity, demos_info)
     write_json(work / "metrics.json", summary)
     plot_curves(hist, work / "learning_curve.png", title=f"{cfg.algo} {variant_of(cfg)} M={cfg.n_demos}",
                 panels=(("true_return", "true return (logged, not trained on)"),

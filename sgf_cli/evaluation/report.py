@@ -18,10 +18,9 @@ from typing import Any
 import numpy as np
 
 from sgf_cli.evaluation.stats import TEST_NAME, Verdict, verdicts
+from sgf_cli.methods import ALGOS
 
-ALGOS = ("ma-gail", "ma-airl")
 TASKS = ("rendezvous", "pursuit", "vicsek")  # the paper's order
-VARIANTS = ("none", "normal", "sad")
 MISSING = "missing"
 NO_PAPER = "n/a"
 
@@ -31,7 +30,7 @@ CELL_KEY = RUN_KEY[:-1]
 
 
 def method_label(algo: str, variant: str) -> str:
-    """The paper's names: 'MA-AIRL' (none), 'S-MA-AIRL' (SGDA + SAD), 'MA-AIRL + SGDA' (normal)."""
+    """The paper's names: 'MA-AIRL' (none), 'S-MA-AIRL' (SGDA + SAD), 'MA-AIRL + SGDA' (normal); 'BC'."""
     base = algo.upper()
     if variant == "sad":
         return f"S-{base}"
@@ -390,7 +389,7 @@ def main_figure(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]):
         return fig
     fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.8), squeeze=False)
     experts = group(runs, ("task", "n_agents"), "expert_return")
-    colors = {"ma-gail": "tab:blue", "ma-airl": "tab:red"}
+    colors = {"ma-gail": "tab:blue", "ma-airl": "tab:red", "bc": "tab:brown"}
     styles = {"none": ("--", "o"), "normal": (":", "s"), "sad": ("-", "D")}
     for ax, (t, n) in zip(axes[0], panels, strict=True):
         for a in ALGOS:

@@ -16,15 +16,17 @@ from typing import Any
 
 import numpy as np
 
-from sgf_cli.evaluation.report import ALGOS, VARIANTS, Comparison, Family, PaperValue, compare_family, method_label
+from sgf_cli.evaluation.report import Comparison, Family, PaperValue, compare_family, method_label
 from sgf_cli.evaluation.stats import TEST_NAME, finite, iqm, iqm_ci
+from sgf_cli.methods import ALGOS, VARIANTS
 
 THRESHOLD = 0.9  # of the expert's normalised score (1.0)
 # (method variant, baseline variant, what the claim says)
 CLAIMS = (("sad", "none", "S- beats its baseline"), ("normal", "none", "SGDA alone beats the baseline"),
           ("sad", "normal", "SAD beats SGDA alone"))
 COLORS = {("ma-airl", "none"): "tab:gray", ("ma-airl", "normal"): "tab:orange", ("ma-airl", "sad"): "tab:red",
-          ("ma-gail", "none"): "tab:cyan", ("ma-gail", "normal"): "tab:green", ("ma-gail", "sad"): "tab:blue"}
+          ("ma-gail", "none"): "tab:cyan", ("ma-gail", "normal"): "tab:green", ("ma-gail", "sad"): "tab:blue",
+          ("bc", "none"): "tab:brown", ("bc", "normal"): "tab:purple"}
 
 
 @dataclass(frozen=True)

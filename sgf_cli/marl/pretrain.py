@@ -19,6 +19,7 @@ import torch
 
 from sgf_cli.envs import Task, VecEnv
 from sgf_cli.evaluation.rollout import Policy
+from sgf_cli.marl.bc import fit_mean
 from sgf_cli.marl.policy import GaussianActor
 
 
@@ -69,14 +70,7 @@ def imitate(actor: GaussianActor, task: Task, teacher: Policy, cfg: ImitationCon
         x_all, y_all = torch.cat(xs), torch.cat(ys)
         if r == 0:
             actor.obs_norm.update(x_all)
-        for _ in range(math.ceil(cfg.epochs * x.shape[0] / cfg.batch)):
-            idx = torch.randint(x_all.shape[0], (min(cfg.batch, x_all.shape[0]),), generator=gen)
-            loss = (actor(x_all[idx]) - y_all[idx]).square().mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-        with torch.no_grad():
-            mse = float((actor(x_all).clamp(-1, 1) - y_all).square().mean())
+        mse = fit_mean(actor, x_all, y_all, math.ceil(cfg.epochs * x.shape[0] / cfg.batch), cfg.batch, opt, gen)
         if progress is not None:
             progress(mse)
     return {"imitation_mse": mse, "imitation_samples": float(sum(x.shape[0] for x in xs))}

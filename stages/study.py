@@ -74,11 +74,11 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
                 {"algo": a, "variant": v, "label": method_label(a, v), "demos_to_90": st.demos_to(pts),
                  "points": [{"demos": p.demos, "n": len(p.scores), "iqm": p.iqm, "ci": list(p.ci),
                              "rho": p.rho, "train_s": p.train_s} for p in pts]} for (a, v), pts in cs.items()]})
-        for (t, n, d, a, m, b), c in fam.items():
+        for (t, n, d, (a, m), (ba, b)), c in fam.items():
             v = c.verdict
             summary["tests"].append({"task": t, "n_agents": n, "demos": d, "algo": a, "method": m, "baseline": b,
-                                     "holds": c.holds, "p": v.p, "p_holm": v.p_holm, "diff": v.diff,
-                                     "diff_ci": list(v.ci)})
+                                     "baseline_algo": ba, "holds": c.holds, "p": v.p, "p_holm": v.p_holm,
+                                     "diff": v.diff, "diff_ci": list(v.ci)})
         (tmp / "README.md").write_text("\n".join(index))
         (tmp / "study.json").write_text(json.dumps(finite_json(summary), indent=1) + "\n")
     held = sum(1 for x in summary["tests"] if x["holds"])

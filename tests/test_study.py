@@ -165,3 +165,17 @@ def test_a_method_there_at_its_smallest_m_gives_bounds():
     assert st.demos_to_text(pts["ma-airl", "normal"]) == "≤ 300"
     m = st.multiplier(pts["ma-airl", "none"], pts["ma-airl", "sad"])
     assert m.lower_bound and m.text() == "≥ 3"
+
+
+def test_bc_is_tested_against_s_and_with_sgda():
+    runs = [{"task": "rendezvous", "n_agents": 10, "demos": 100, "algo": a, "variant": v, "seed": s,
+             "normalized_score": base + 0.01 * s}
+            for (a, v, base) in (("ma-airl", "sad", 0.9), ("bc", "normal", 0.5), ("bc", "none", 0.2))
+            for s in range(5)]
+    fam = st.family(runs, {"rendezvous": 100})
+    assert set(fam) == {("rendezvous", 10, 100, ("ma-airl", "sad"), ("bc", "normal")),
+                        ("rendezvous", 10, 100, ("bc", "normal"), ("bc", "none"))}
+    assert all(c.holds for c in fam.values())  # 5 v 5 apart, Holm over 2
+    assert st.claim_text(("ma-airl", "sad"), ("bc", "normal")) == "S- beats BC + SGDA"
+    table = st.verdict_table(fam, "rendezvous", 10)
+    assert "S-MA-AIRL vs BC + SGDA" in table and "BC + SGDA vs BC" in table

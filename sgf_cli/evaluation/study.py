@@ -21,9 +21,11 @@ from sgf_cli.evaluation.stats import TEST_NAME, finite, iqm, iqm_ci
 from sgf_cli.methods import ALGOS, VARIANTS
 
 THRESHOLD = 0.9  # of the expert's normalised score (1.0)
-# (method variant, baseline variant, what the claim says)
+# (method variant, baseline variant, what the claim says), within one algorithm (for bc: does symmetry help
+# imitation too?); and the adversarial S- method against cloning the same augmented demos.
 CLAIMS = (("sad", "none", "S- beats its baseline"), ("normal", "none", "SGDA alone beats the baseline"),
           ("sad", "normal", "SAD beats SGDA alone"))
+AGAINST_BC = ("sad", ("bc", "normal"), "S- beats BC + SGDA")
 COLORS = {("ma-airl", "none"): "tab:gray", ("ma-airl", "normal"): "tab:orange", ("ma-airl", "sad"): "tab:red",
           ("ma-gail", "none"): "tab:cyan", ("ma-gail", "normal"): "tab:green", ("ma-gail", "sad"): "tab:blue",
           ("bc", "none"): "tab:brown", ("bc", "normal"): "tab:purple"}
@@ -114,19 +116,28 @@ def demos_to_text(points: Sequence[Point]) -> str:
 
 def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int]) -> dict[tuple, Comparison]:
     """The study's tests on the normalised score: every claim at every (task, N, algo) at the task's
-    confirmatory M that has both sides, Holm-corrected together. Keyed (task, N, M, algo, method, baseline)."""
+    confirmatory M that has both sides, Holm-corrected together. Keyed (task, N, M, (algo, method variant),
+    (algo, baseline variant))."""
     g: dict[tuple, list[float]] = {}
     for m in runs:
         v = m.get("normalized_score")
         if (int(m.get("demos", -1)) == confirm.get(m.get("task"))  # type: ignore[arg-type]
                 and isinstance(v, (int, float)) and math.isfinite(v)):
             g.setdefault((m["task"], m["n_agents"], int(m["demos"]), m["algo"], m["variant"]), []).append(float(v))
+    pairs = [((a, mv), (a, bv)) for a in ALGOS for mv, bv, _ in CLAIMS]
+    pairs += [((a, AGAINST_BC[0]), AGAINST_BC[1]) for a in ALGOS if a != "bc"]
     fam: Family = {}
-    for (t, n, d, a) in sorted({k[:4] for k in g}):
-        for method, baseline, _ in CLAIMS:
-            if (t, n, d, a, method) in g and (t, n, d, a, baseline) in g:
-                fam[t, n, d, a, method, baseline] = (g[t, n, d, a, method], g[t, n, d, a, baseline], True)
+    for (t, n, d) in sorted({k[:3] for k in g}):
+        for method, baseline in pairs:
+            if (t, n, d, *method) in g and (t, n, d, *baseline) in g:
+                fam[t, n, d, method, baseline] = (g[t, n, d, *method], g[t, n, d, *baseline], True)
     return compare_family(fam)
+
+
+def claim_text(method: Method, baseline: Method) -> str:
+    if baseline[0] != method[0]:
+        return AGAINST_BC[2]
+    return {(m, b): text for m, b, text in CLAIMS}[method[1], baseline[1]]
 
 
 # --- text and figure --------------------------------------------------------------------------------
@@ -178,16 +189,15 @@ def efficiency_table(cs: Mapping[Method, list[Point]]) -> str:
 def verdict_table(fam: Mapping[tuple, Comparison], task: str, n_agents: int) -> str:
     from sgf_cli.evaluation.report import fmt_p, fmt_stat, markdown_table
 
-    said = {(m, b): text for m, b, text in CLAIMS}
     rows = []
-    for (t, n, d, a, m, b), c in fam.items():
+    for (t, n, d, m, b), c in fam.items():
         if (t, n) != (task, n_agents):
             continue
-        rows.append([said[m, b], d, a.upper(), fmt_stat(c.method, 3), fmt_stat(c.baseline, 3),
-                     c.verdict.text(3), fmt_p(c.verdict.p), fmt_p(c.verdict.p_holm)])
+        rows.append([claim_text(m, b), d, f"{method_label(*m)} vs {method_label(*b)}", fmt_stat(c.method, 3),
+                     fmt_stat(c.baseline, 3), c.verdict.text(3), fmt_p(c.verdict.p), fmt_p(c.verdict.p_holm)])
     if not rows:
         return "No confirmatory comparisons (no cells at the confirmatory M).\n"
-    return markdown_table(["claim", "M", "algo", "method: mean ± std", "baseline: mean ± std",
+    return markdown_table(["claim", "M", "methods", "method: mean ± std", "baseline: mean ± std",
                            "verdict (Δ mean [95% CI])", "p", "p (Holm)"], rows)
 
 

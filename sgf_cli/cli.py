@@ -273,7 +273,8 @@ def train(
                demo_unit=demo_unit, iterations=iterations, plateau_window=plateau_window,
                disc_steps=disc_steps, disc_batch=disc_batch,
                num_envs=num_envs, seed=seed)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, demos, out, resume=resume, force=force)
+    expect = _task_cfg(params, set_, task, n_agents) if task is not None or n_agents is not None else None
+    stage.run(expect, cfg, demos, out, resume=resume, force=force)
 
 
 @app.command()

@@ -102,14 +102,15 @@ def _configs(cfg: TrainConfig) -> tuple[MappoConfig, AdversarialConfig | None]:
     return mappo, adv
 
 
-def run(task_cfg: TaskConfig, cfg: TrainConfig, demos: str | Path, out: str | Path, resume: bool = False,
+def run(task_cfg: TaskConfig | None, cfg: TrainConfig, demos: str | Path, out: str | Path, resume: bool = False,
         force: bool = False) -> dict:
-    """force: replace an --out folder sgf did not write."""
+    """task_cfg: the task the demos must be of (None: the one their metadata names). force: replace an --out
+    folder sgf did not write."""
     _check(cfg)
     plateau(cfg)
     mappo, adv = _configs(cfg)
-    task = make_task(task_cfg)
     demos, out = Path(demos), Path(out)
+    task = make_task(task_cfg) if task_cfg is not None else read_meta(demos).make_task()  # the file says what it is
     with claim(out, (demos,), force=force):
         if adv is None:
             return _clone(task, cfg, mappo, demos, out, force)

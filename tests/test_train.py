@@ -115,7 +115,8 @@ def test_a_resumed_log_holds_each_round_once(demos, tmp_path, monkeypatch):
         (["--n-agents", "4", "--demos", "{aug}"], "n_agents is 3, expected 4"),
         (["--task", "pursuit", "--demos", "{aug}"], "task is rendezvous, expected pursuit"),
         (["--n-demos", "100000", "--demos", "{aug}"], "transitions, 100000 requested"),
-        (["--algo", "bc", "--demos", "{aug}"], "train.algo"),
+        (["--algo", "gail", "--demos", "{aug}"], "train.algo: expected ma-gail, ma-airl or bc"),
+        (["--algo", "bc", "--demos", "{aug}"], "train.sad: bc has no discriminator"),
         (["--set", "train.lr=0", "--demos", "{aug}"], "train.lr: must be positive"),
         (["--demos", "{missing}"], "no such file"),
     ],
@@ -231,3 +232,14 @@ def test_resume_refuses_changed_demos_or_settings(demos, tmp_path):
         train.run(TASK, replace(TINY, iterations=3), changed, out, resume=True)
     res = train.run(TASK, replace(TINY, iterations=3, checkpoint_every=2), demos["aug"], out, resume=True)
     assert res["rounds"] == 3
+
+
+def test_task_and_n_come_from_the_demo_file(demos, tmp_path, monkeypatch, capsys):
+    """params.yaml says N = 5 and no flag names the task: the file's rendezvous N = 3 is what trains."""
+    from cli_support import run_cli
+
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(monkeypatch, capsys, "train", "--demos", str(demos["aug"]), "--iterations", "1",
+                           "--num-envs", "2", "--out", "m")
+    assert code == 0, err
+    assert json.loads((tmp_path / "m" / "train.json").read_text())["task_params"]["n_agents"] == 3

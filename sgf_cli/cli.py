@@ -416,7 +416,9 @@ def deploy(
 
     cfg = _deploy_cfg(params, set_, backend=backend, url=url, robots=robots, config=config, duration=duration,
                       rate=rate, arm=arm, heading_test=heading_test, seed=seed)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, policy, out, fault, force=force)
+    # An export says which task, N and roles it plays; params.yaml's task only for the built-in policies.
+    named = task is not None or n_agents is not None or policy in stage.BUILTIN
+    stage.run(_task_cfg(params, set_, task, n_agents) if named else None, cfg, policy, out, fault, force=force)
 
 
 @deploy_app.command("check")

@@ -91,9 +91,11 @@ def check_task(spec_task: dict, task_cfg: TaskConfig) -> None:
                            f"{value!r}")
 
 
-def policy_for(policy: str, task_cfg: TaskConfig, seed: int) -> tuple[Any, dict, dict]:
-    """(decide, task params with name, description) for --policy."""
+def policy_for(policy: str, task_cfg: TaskConfig | None, seed: int) -> tuple[Any, dict, dict]:
+    """(decide, task params with name, description) for --policy; task_cfg None: an export's own task."""
     if policy in BUILTIN:
+        if task_cfg is None:
+            raise SgfError(f"deploy: --policy {policy} needs a task (--task, --n-agents or params.yaml's)")
         from sgf_cli.config import make_task
 
         task = make_task(task_cfg)
@@ -110,7 +112,8 @@ def policy_for(policy: str, task_cfg: TaskConfig, seed: int) -> tuple[Any, dict,
     except (PolicyMismatch, KeyError, TypeError, ValueError) as e:
         msg = str(e) if isinstance(e, PolicyMismatch) else f"policy.json: malformed ({type(e).__name__}: {e})"
         raise SgfError(f"deploy: {msg}") from None
-    check_task(spec["task"], task_cfg)
+    if task_cfg is not None:
+        check_task(spec["task"], task_cfg)
     meta = spec.get("source", {}).get("meta", {})
     return (lambda vec, obs: runner(obs)), dict(spec["task"]), {
         "policy": str(policy), "algo": meta.get("algo"), "variant": meta.get("variant"),
@@ -165,8 +168,8 @@ def raise_terminated(signum, frame) -> None:
 # -- sgf deploy --------------------------------------------------------------------------------
 
 
-def run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: str | Path, faults: list[str] | None = None,
-        force: bool = False) -> dict:
+def run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: str | Path,
+        faults: list[str] | None = None, force: bool = False) -> dict:
     """The run log's folder is claimed (checked writable, locked) before anything connects or moves.
     force: replace an --out folder sgf did not write."""
     inputs = (() if policy in ("scripted", "random") else (policy,)) + ((cfg.config,) if Path(cfg.config).is_file()
@@ -175,7 +178,7 @@ def run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: str | Path, f
         return _run(task_cfg, cfg, policy, Path(out), faults, force)
 
 
-def _run(task_cfg: TaskConfig, cfg: DeployConfig, policy: str, out: Path, faults: list[str] | None,
+def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path, faults: list[str] | None,
          force: bool) -> dict:
     if not cfg.duration > 0:
         raise SgfError(f"deploy.duration: must be positive, got {cfg.duration}")

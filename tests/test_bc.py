@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import pytest
 import torch
+from test_train import TASK, TINY, demos  # noqa: F401  (the module's demo files)
 
 from sgf_cli.config import EvaluateConfig
 from sgf_cli.errors import SgfError
@@ -16,7 +17,6 @@ from sgf_cli.marl.policy import GaussianActor
 from sgf_cli.methods import VARIANT_FLAGS, has_variant, variant_of
 from stages import evaluate, train
 from stages.cell import _product
-from test_train import TASK, TINY, demos  # noqa: F401  (the module's demo files)
 
 BC = replace(TINY, algo="bc", sad=False, bc_steps=600)
 

@@ -4,6 +4,7 @@ convergence and safety, faults stopping robots, the preflight, e-stop, socket lo
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -182,3 +183,20 @@ def test_a_persistent_pose_jump_is_a_fault_not_a_new_truth():
     assert stops and "more than the robot can drive" in stops[0]["reason"]
     assert not res.completed and "limo2" in res.reason
     assert not truth["exits"] and not truth["collisions"]
+
+
+def test_an_export_says_its_task_and_n(tmp_path, monkeypatch, capsys):
+    """params.yaml's task is N = 5; the export is of N = 3: without --n-agents the export's own task plays,
+    with a flag that disagrees it is refused."""
+    from cli_support import run_cli
+    from deploy_support import rendezvous_export
+
+    export = rendezvous_export(tmp_path, n=3)
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(monkeypatch, capsys, "deploy", "--backend", "sim", "--policy", str(export),
+                           "--duration", "0.5", "--out", "run")
+    assert code == 0, err
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["n_agents"] == 3
+    code, _, err = run_cli(monkeypatch, capsys, "deploy", "--backend", "sim", "--policy", str(export),
+                           "--duration", "0.5", "--out", "run2", "--n-agents", "4")
+    assert code != 0 and "4" in err and not (tmp_path / "run2").exists()

@@ -15,15 +15,31 @@ import typer
 
 from sgf_cli.errors import SgfError
 
+HELP = {"help_option_names": ["-h", "--help"]}
 app = typer.Typer(
     help="Symmetry-guided multi-agent inverse RL: train an expert, collect and augment demos, learn a "
     "reward and a policy, evaluate, export and deploy to robots.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    add_completion=False,
+    context_settings=HELP,
 )
-bench_app = typer.Typer(help="Benchmarks that print tables.", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks that print tables.", no_args_is_help=True, context_settings=HELP)
 app.add_typer(bench_app, name="bench")
+
+
+def _version(value: bool) -> None:
+    if value:
+        from sgf_cli import __version__
+
+        typer.echo(f"sgf {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                                help="Print the version and exit.")] = False) -> None:
+    """Symmetry-guided multi-agent inverse RL: train an expert, collect and augment demos, learn a reward and
+    a policy, evaluate, export and deploy to robots. `sgf COMMAND -h` explains each command."""
 
 ParamsOpt = Annotated[Path | None, typer.Option("--params", help="params.yaml to read (default: ./params.yaml).")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override any key: section.key=value (repeatable).")]
@@ -372,7 +388,7 @@ def export(
 
 
 deploy_app = typer.Typer(help="Run a policy on a fleet (`sgf deploy`), or check the fleet first (`sgf deploy "
-                         "check`).", invoke_without_command=True)
+                         "check`).", invoke_without_command=True, context_settings=HELP)
 app.add_typer(deploy_app, name="deploy")
 
 

@@ -116,3 +116,17 @@ def test_a_binary_params_file_and_a_bad_url_are_one_line(monkeypatch, capsys, tm
     for url in ("not a url", "http://host:9090", "ws://:9090"):
         code, _, err = run_cli(monkeypatch, capsys, "deploy", "--url", url, "--duration", "1")
         assert code != 0 and "deploy.url: expected ws://HOST:PORT" in err, (url, err)
+
+
+def test_version_short_help_and_completion(monkeypatch, capsys):
+    from cli_support import run_cli
+
+    from sgf_cli import __version__
+
+    code, out, _ = run_cli(monkeypatch, capsys, "--version")
+    assert code == 0 and out.strip() == f"sgf {__version__}"
+    for args in (("-h",), ("train", "-h"), ("deploy", "-h"), ("bench", "-h")):
+        code, out, _ = run_cli(monkeypatch, capsys, *args)
+        assert code == 0 and "Usage: " in out and "Options" in out, args
+    code, out, _ = run_cli(monkeypatch, capsys, "--help")
+    assert "--install-completion" in out

@@ -132,6 +132,19 @@ def _init_worker(threads: int, cwd: str | None = None, parent_watch: bool = True
     import torch
 
     torch.set_num_threads(threads)
+    _warm()
+
+
+def _warm() -> None:
+    """Pay the one-off costs once per worker, not in its first cell's time: the first torch.optim.Adam imports
+    torch._dynamo and sympy (~1.0 s measured) and the first figure matplotlib (~0.35 s)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401
+    import torch
+
+    torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))])
 
 
 def _pack(paths: list[Path]) -> bytes:

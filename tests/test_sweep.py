@@ -189,3 +189,13 @@ def test_a_team_made_with_other_configs_is_remade(tmp_path, monkeypatch):
 
 def _cell_id() -> str:
     return Cell("data/grid", "rendezvous", 3, 20, "ma-gail", "none", 0).id
+
+
+def test_a_worker_pays_the_one_off_imports_before_its_first_cell():
+    import subprocess
+    import sys
+
+    code = ("import sys; from stages.sweep import _init_worker; _init_worker(1, parent_watch=False); "
+            "print(all(m in sys.modules for m in ('torch._dynamo', 'matplotlib.pyplot')))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert p.stdout.strip() == "True", p.stderr

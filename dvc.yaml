@@ -181,6 +181,7 @@ stages:
       - train.bc_steps
       - train.bc_batch
       - train.bc_lr
+      - train.bc_warm_start
       - train.checkpoint_every
       - evaluate
     outs:

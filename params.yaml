@@ -91,6 +91,8 @@ train:
   bc_steps: 2000                      # algo bc: minibatch steps of the actor's mean onto the demo actions
   bc_batch: 512                       # per-agent rows per step
   bc_lr: 0.001
+  bc_warm_start: false                # ma-gail/ma-airl: start the generator from BC on the run's own demos (every
+                                      # method alike, with these bc_ keys); false: a random start, as the paper
   checkpoint_every: 10
   seed: 0
 

@@ -109,6 +109,9 @@ class TrainConfig:
     bc_steps: int = field(default=2000, metadata={"hash_absent": 2000})
     bc_batch: int = field(default=512, metadata={"hash_absent": 512})
     bc_lr: float = field(default=1e-3, metadata={"hash_absent": 1e-3})
+    # Start the generator from behaviour cloning on the run's own demos (every method alike), its
+    # observation statistics then kept; off: the random start the paper uses.
+    bc_warm_start: bool = field(default=False, metadata={"hash_absent": False})
     checkpoint_every: int = 10
     seed: int = 0
 

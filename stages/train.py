@@ -89,7 +89,8 @@ def _configs(cfg: TrainConfig) -> tuple[MappoConfig, AdversarialConfig | None]:
     try:
         mappo = MappoConfig(num_envs=cfg.num_envs, rollout_steps=cfg.rollout_steps, epochs=cfg.epochs,
                             minibatches=cfg.minibatches, lr=cfg.lr, entropy_coef=cfg.entropy_coef,
-                            hidden=(cfg.hidden, cfg.hidden))
+                            hidden=(cfg.hidden, cfg.hidden),
+                            freeze_actor_norm=cfg.bc_warm_start and cfg.algo != "bc")  # a warm start keeps its own
         if cfg.algo == "bc":
             return mappo, None
         spec = DiscriminatorSpec(algo=cfg.algo, hidden=(cfg.disc_hidden, cfg.disc_hidden), shared=cfg.shared_disc,
@@ -108,6 +109,8 @@ def run(task_cfg: TaskConfig | None, cfg: TrainConfig, demos: str | Path, out: s
     folder sgf did not write."""
     _check(cfg)
     plateau(cfg)
+    if cfg.algo == "bc" or cfg.bc_warm_start:
+        _bc(cfg)
     mappo, adv = _configs(cfg)
     demos, out = Path(demos), Path(out)
     task = make_task(task_cfg) if task_cfg is not None else read_meta(demos).make_task()  # the file says what it is
@@ -117,12 +120,16 @@ def run(task_cfg: TaskConfig | None, cfg: TrainConfig, demos: str | Path, out: s
         return _train(task, cfg, mappo, adv, demos, out, resume, force)
 
 
-def _clone(task, cfg: TrainConfig, mappo: MappoConfig, demos: Path, out: Path, force: bool) -> dict:
-    """Behaviour cloning: the policy file a run folder holds, no discriminator (it learns no reward)."""
+def _bc(cfg: TrainConfig) -> BcConfig:
     try:
-        bc = BcConfig(cfg.bc_steps, cfg.bc_batch, cfg.bc_lr)
+        return BcConfig(cfg.bc_steps, cfg.bc_batch, cfg.bc_lr)
     except ValueError as e:
         raise SgfError(f"train.{e}") from None
+
+
+def _clone(task, cfg: TrainConfig, mappo: MappoConfig, demos: Path, out: Path, force: bool) -> dict:
+    """Behaviour cloning: the policy file a run folder holds, no discriminator (it learns no reward)."""
+    bc = _bc(cfg)
     expert, demos_info = expert_batch(task, demos, cfg)
     gen = torch.Generator().manual_seed(cfg.seed)
     actor = GaussianActor(task.obs_dim, task.act_dim, mappo.hidden, mappo.log_std_init, gen)
@@ -174,6 +181,9 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
         trainer.load_state_dict(state["trainer"])
     else:
         shutil.rmtree(work, ignore_errors=True)
+        if cfg.bc_warm_start:  # its own stream: the generator's and the discriminator's are untouched
+            behaviour_clone(trainer.mappo.actor, expert.obs, expert.action, _bc(cfg),
+                            torch.Generator().manual_seed(cfg.seed + 31))
     work.mkdir(parents=True, exist_ok=True)
     tracker = Tracker.from_history(work / "dvclive", trainer.history)
     t0 = time.perf_counter()

@@ -55,3 +55,16 @@ def test_the_names_of_the_methods():
     cells = _product("r", ["rendezvous"], [3], [10], ["ma-airl", "bc"], ["none", "normal", "sad"], [0])
     assert sorted((c.algo, c.variant) for c in cells) == [("bc", "none"), ("bc", "normal"), ("ma-airl", "none"),
                                                           ("ma-airl", "normal"), ("ma-airl", "sad")]
+
+
+def test_a_bc_warm_start_starts_the_generator_near_the_demos(demos, tmp_path):  # noqa: F811
+    import json
+
+    cold = train.run(TASK, replace(TINY, iterations=1), demos["aug"], tmp_path / "cold")
+    warm = train.run(TASK, replace(TINY, iterations=1, bc_warm_start=True, bc_steps=600), demos["aug"],
+                     tmp_path / "warm")
+    first = {k: json.loads((tmp_path / k / "metrics.json").read_text())["final_true_return"] for k in ("cold", "warm")}
+    assert first["warm"] > first["cold"] + 1.0, first  # round 1's true return, from the start it was given
+    assert cold["rounds_used"] == warm["rounds_used"] == 1
+    with pytest.raises(SgfError, match="train.bc_steps/bc_batch/bc_lr"):
+        train.run(TASK, replace(TINY, bc_warm_start=True, bc_lr=0.0), demos["aug"], tmp_path / "bad")

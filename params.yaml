@@ -165,13 +165,13 @@ paper:
 study:
   extent: []                          # [full] adds the study's cells to sgf sweep (what --study does)
   root: docs/results/study            # cells' metrics.json are committed there (models and demos are not)
-  tasks: [rendezvous]
+  tasks: [rendezvous, vicsek]
   agents: [10]
   demos:                              # M on a log grid, per task
     rendezvous: [10, 30, 100, 300, 1000]
     vicsek: [10, 30, 100, 300, 1000]
     pursuit: [100, 300, 1000, 2000]
-  algos: [ma-airl]
+  algos: [ma-airl, bc]                # bc: behaviour cloning on the same demos, the reference
   variants: [none, normal, sad]
   seeds: [0, 1, 2, 3, 4]
   confirm:                            # per task, chosen on its pilot (seeds 100, 101, eval seed 777) by a rule

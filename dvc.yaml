@@ -182,6 +182,7 @@ stages:
       - train.bc_batch
       - train.bc_lr
       - train.bc_warm_start
+      - train.device
       - train.checkpoint_every
       - evaluate
     outs:

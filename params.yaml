@@ -38,6 +38,8 @@ train_expert:
   warm_start_steps: 250               # env steps of every world per round
   warm_start_epochs: 40               # training per round, in passes over one round's worth of samples
   critic_warmup: 10                   # first iterations that train only the critic (so a warm start is not undone)
+  device: cpu                         # cpu | cuda | cuda:K: where the worlds and networks live (random draws stay
+                                      # on the CPU, so a seed starts the same run on any device)
   seed: 0
   checkpoint_every: 10                # iterations between checkpoints (and always at the end)
   eval_episodes: 100
@@ -93,6 +95,7 @@ train:
   bc_lr: 0.001
   bc_warm_start: false                # ma-gail/ma-airl: start the generator from BC on the run's own demos (every
                                       # method alike, with these bc_ keys); false: a random start, as the paper
+  device: cpu                         # cpu | cuda | cuda:K (as train_expert.device)
   checkpoint_every: 10
   seed: 0
 

@@ -54,6 +54,7 @@ class TrainExpertConfig:
     warm_start_steps: int = 250  # env steps of every world per round
     warm_start_epochs: int = 40  # minibatch passes per round, in units of the round's new samples
     critic_warmup: int = 10  # first iterations that train only the critic (so a warm start is not undone)
+    device: str = field(default="cpu", metadata={"hash_absent": "cpu"})  # cpu | cuda | cuda:K (see torch_device)
     seed: int = 0
     checkpoint_every: int = 10  # iterations between checkpoints (and always at the end)
     eval_episodes: int = 100
@@ -112,6 +113,7 @@ class TrainConfig:
     # Start the generator from behaviour cloning on the run's own demos (every method alike), its
     # observation statistics then kept; off: the random start the paper uses.
     bc_warm_start: bool = field(default=False, metadata={"hash_absent": False})
+    device: str = field(default="cpu", metadata={"hash_absent": "cpu"})  # where the worlds and networks live
     checkpoint_every: int = 10
     seed: int = 0
 
@@ -445,6 +447,23 @@ def _coerce(key: str, hint: Any, value: Any) -> Any:
 
 
 MAX_AGENTS = 1000  # N^2 pairwise terms: 1000 agents are 11 MiB a world, 10000 would be 1.1 GiB
+
+
+def torch_device(key: str, name: str):
+    """The torch.device a `device` key names, or a one-line error: cpu, cuda or cuda:K, where CUDA exists."""
+    import torch
+
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise SgfError(f"{key}: expected cpu, cuda or cuda:K, got {name!r}") from None
+    if device.type not in ("cpu", "cuda"):
+        raise SgfError(f"{key}: expected cpu, cuda or cuda:K, got {name!r}")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise SgfError(f"{key}: {name} asked for, but this torch ({torch.__version__}) sees no CUDA device")
+    if device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count():
+        raise SgfError(f"{key}: {name} asked for, but there are {torch.cuda.device_count()} CUDA devices")
+    return device
 
 
 def make_task(cfg: TaskConfig):

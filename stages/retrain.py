@@ -20,7 +20,7 @@ import typer
 from tqdm import tqdm
 
 from sgf_cli import __version__
-from sgf_cli.config import TrainConfig
+from sgf_cli.config import TrainConfig, torch_device
 from sgf_cli.data import file_sha256
 from sgf_cli.envs import TaskParamError, get_task, task_from_params
 from sgf_cli.errors import SgfError
@@ -66,7 +66,7 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
 
 
 def _run(cfg: TrainConfig, mappo, disc, task, reward: Path, info: dict, out: Path, force: bool) -> dict:
-    trainer, reward_fn = retrainer(task, disc, mappo, cfg.seed)
+    trainer, reward_fn = retrainer(task, disc, mappo, cfg.seed, torch_device("train.device", cfg.device))
     stop = plateau(cfg)  # the adversarial run's rule, on this run's own true return
     t0 = time.perf_counter()
     with tqdm(total=cfg.iterations, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:

@@ -22,7 +22,7 @@ import typer
 from tqdm import tqdm
 
 from sgf_cli import __version__, methods
-from sgf_cli.config import TaskConfig, TrainConfig, make_task
+from sgf_cli.config import TaskConfig, TrainConfig, make_task, torch_device
 from sgf_cli.data import file_sha256, read_demos, read_meta
 from sgf_cli.errors import SgfError
 from sgf_cli.irl.batch import TransitionBatch
@@ -36,7 +36,7 @@ from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, 
 from stages.tracking import Tracker, plot_curves
 
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
-RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol"}
+RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol", "device"}
 def variant_of(cfg: TrainConfig) -> str:
     return methods.variant_of(cfg.sgda, cfg.sad)
 
@@ -109,6 +109,7 @@ def run(task_cfg: TaskConfig | None, cfg: TrainConfig, demos: str | Path, out: s
     folder sgf did not write."""
     _check(cfg)
     plateau(cfg)
+    torch_device("train.device", cfg.device)
     if cfg.algo == "bc" or cfg.bc_warm_start:
         _bc(cfg)
     mappo, adv = _configs(cfg)
@@ -166,7 +167,8 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
     expert, demos_info = expert_batch(task, demos, cfg)
     work = partial_dir(out)
     identity = _identity(task, cfg)
-    trainer = AdversarialTrainer(task, expert, mappo, adv, seed=cfg.seed)
+    trainer = AdversarialTrainer(task, expert, mappo, adv, seed=cfg.seed, device=torch_device("train.device",
+                                                                                               cfg.device))
     ckpt = work / "checkpoint.pt"
     if resume:
         if not ckpt.is_file() and (out / "checkpoint.pt").is_file():  # a finished run, asked for more rounds

@@ -27,7 +27,7 @@ import torch
 import typer
 
 from sgf_cli import __version__
-from sgf_cli.config import TaskConfig, TrainExpertConfig, make_task
+from sgf_cli.config import TaskConfig, TrainExpertConfig, make_task, torch_device
 from sgf_cli.envs import Task
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation.rollout import Policy, random_policy, rollout, scripted_policy
@@ -42,7 +42,7 @@ CHECKPOINT_FORMAT = "sgf-train-expert/1"
 EXPERTS = ("auto", "mappo", "scripted")
 DEFAULT_EXPERT = {"vicsek": "scripted"}  # the Vicsek rule is the expert (design: Vicsek); the others train
 # Parameters that may change when a run is resumed: they do not alter what one iteration computes.
-RESUMABLE = {"iterations", "checkpoint_every", "eval_episodes", "eval_seed", "expert"}
+RESUMABLE = {"iterations", "checkpoint_every", "eval_episodes", "eval_seed", "expert", "device"}
 CURVE_KEYS = ("episode_return", "policy_loss", "value_loss", "entropy", "action_std", "approx_kl", "clip_frac",
               "explained_variance", "capture_rate", "agent_steps_per_s", "env_steps_per_s")
 
@@ -83,6 +83,7 @@ def run(task_cfg: TaskConfig, cfg: TrainExpertConfig, out: Path, resume: bool = 
     task = make_task(task_cfg)
     expert = which_expert(cfg, task)
     warm_start_law(cfg, task)
+    torch_device("train_expert.device", cfg.device)
     for name in ("iterations", "checkpoint_every", "eval_episodes", "warm_start_rounds", "warm_start_samples",
                  "warm_start_steps", "warm_start_epochs"):
         if getattr(cfg, name) < 1:
@@ -125,7 +126,7 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
         if work.exists():
             typer.echo(f"discarding the unfinished run in {work} (use --resume to continue one)", err=True)
             shutil.rmtree(work)
-        trainer = Mappo(task, mcfg, seed=cfg.seed)
+        trainer = Mappo(task, mcfg, seed=cfg.seed, device=torch_device("train_expert.device", cfg.device))
         warm = {}
         law = warm_start_law(cfg, task)
         if law is not None:
@@ -193,7 +194,7 @@ def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path,
         if key not in RESUMABLE and saved_cfg.get(key) != now[key]:
             raise SgfError(f"resume: train_expert.{key} is {now[key]!r}, the checkpoint's {saved_cfg.get(key)!r}")
     try:
-        trainer = Mappo.from_state_dict(task, ckpt["trainer"])
+        trainer = Mappo.from_state_dict(task, ckpt["trainer"], torch_device("train_expert.device", cfg.device))
     except (KeyError, ValueError, RuntimeError, TypeError) as e:
         raise SgfError(f"resume: {source} does not restore ({str(e).splitlines()[0][:120]})") from None
     if dataclasses.asdict(trainer.cfg) != dataclasses.asdict(mcfg):

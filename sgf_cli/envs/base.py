@@ -155,7 +155,8 @@ class Task(ABC):
 
     def random_action(self, state: Any, generator: torch.Generator | None = None) -> torch.Tensor:
         b = self.global_state(state).shape[0]
-        return torch.rand(b, self.n_agents, self.act_dim, generator=generator) * 2.0 - 1.0
+        u = torch.rand(b, self.n_agents, self.act_dim, generator=generator)  # on the CPU: the same on any device
+        return (u * 2.0 - 1.0).to(self.global_state(state).device)
 
     # -- symmetry of states -----------------------------------------------------------------
     def transform_state(self, state: Any, g: int | torch.Tensor) -> Any:

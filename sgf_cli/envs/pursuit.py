@@ -192,7 +192,7 @@ class Pursuit(Task):
         b, n = state.pos.shape[:2]
         geometry = pairs(state.pos)
         order, dist = nearest_first(geometry.dist)
-        obs = torch.empty(b, n, 9 + 5 * (n - 1), dtype=state.pos.dtype)
+        obs = torch.empty(b, n, 9 + 5 * (n - 1), dtype=state.pos.dtype, device=state.pos.device)
         e_rel = state.evader_pos[:, None, :] - state.pos
         torch.div(state.pos, self.half, out=obs[..., 0:2])
         torch.div(state.vel, self.v_max, out=obs[..., 2:4])
@@ -213,7 +213,8 @@ class Pursuit(Task):
         b, n = vec.shape[0], self.n_agents
         pos, vel = vec[:, : 2 * n].reshape(b, n, 2), vec[:, 2 * n : 4 * n].reshape(b, n, 2)
         ev, ev_vel = vec[:, 4 * n : 4 * n + 2], vec[:, 4 * n + 2 : 4 * n + 4]
-        return PursuitState(pos, vel, ev, ev_vel, torch.zeros(b, dtype=torch.long) if t is None else t)
+        t = torch.zeros(b, dtype=torch.long, device=vec.device) if t is None else t
+        return PursuitState(pos, vel, ev, ev_vel, t)
 
     def scripted_action(self, state: PursuitState, generator: torch.Generator | None = None) -> torch.Tensor:
         """Steer the velocity straight at the evader (plain acceleration overshoots)."""

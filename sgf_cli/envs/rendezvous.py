@@ -101,7 +101,7 @@ class Rendezvous(Task):
     def _observe(self, state: RendezvousState, geometry: Pairs) -> torch.Tensor:
         b, n = state.pos.shape[:2]
         order, dist = nearest_first(geometry.dist)
-        obs = torch.empty(b, n, 4 + 5 * (n - 1), dtype=state.pos.dtype)
+        obs = torch.empty(b, n, 4 + 5 * (n - 1), dtype=state.pos.dtype, device=state.pos.device)
         torch.div(state.pos, self.half, out=obs[..., 0:2])
         torch.div(state.vel, self.v_max, out=obs[..., 2:4])
         vx, vy = state.vel[..., 0], state.vel[..., 1]
@@ -117,7 +117,7 @@ class Rendezvous(Task):
     def state_from_vector(self, vec: torch.Tensor, t: torch.Tensor | None = None) -> RendezvousState:
         b, n = vec.shape[0], self.n_agents
         pos, vel = vec[:, : 2 * n].reshape(b, n, 2), vec[:, 2 * n :].reshape(b, n, 2)
-        return RendezvousState(pos, vel, torch.zeros(b, dtype=torch.long) if t is None else t)
+        return RendezvousState(pos, vel, torch.zeros(b, dtype=torch.long, device=vec.device) if t is None else t)
 
     def scripted_action(self, state: RendezvousState, generator: torch.Generator | None = None) -> torch.Tensor:
         centroid = state.pos.mean(1, keepdim=True)

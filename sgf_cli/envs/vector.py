@@ -27,19 +27,25 @@ class StepOut:
 
 
 class VecEnv:
-    """Owns the state and the random generator; everything else is the task's pure functions."""
+    """Owns the state and the random generator; everything else is the task's pure functions.
 
-    def __init__(self, task: Task, num_envs: int, seed: int = 0):
+    The worlds live on `device`; new worlds are drawn on the CPU and moved there, so a seed gives the same
+    episodes on any device."""
+
+    def __init__(self, task: Task, num_envs: int, seed: int = 0, device: str | torch.device = "cpu"):
         if num_envs < 1:
             raise ValueError(f"num_envs: must be at least 1, got {num_envs}")
-        self.task, self.num_envs = task, num_envs
+        self.task, self.num_envs, self.device = task, num_envs, torch.device(device)
         self.generator = torch.Generator().manual_seed(int(seed))
         self.state: Any = None
-        self._ret = torch.zeros(num_envs)
+        self._ret = torch.zeros(num_envs, device=self.device)
+
+    def _fresh(self, n: int) -> Any:
+        return to_device(self.task.reset(self.generator, n), self.device)
 
     def reset(self) -> torch.Tensor:
-        self.state = self.task.reset(self.generator, self.num_envs)
-        self._ret = torch.zeros(self.num_envs)
+        self.state = self._fresh(self.num_envs)
+        self._ret = torch.zeros(self.num_envs, device=self.device)
         return self.task.observe(self.state)
 
     def global_state(self) -> torch.Tensor:
@@ -53,7 +59,7 @@ class VecEnv:
         ep_len = torch.where(done, state.t, 0)
         final_obs, final_global = obs, self.task.global_state(state)
         if bool(done.any()):
-            fresh = self.task.reset(self.generator, int(done.sum()))
+            fresh = self._fresh(int(done.sum()))
             state = replace_where(done, state, fresh)
             obs = obs.clone()
             obs[done] = self.task.observe(fresh)  # worlds are independent: observe only the new ones
@@ -63,11 +69,18 @@ class VecEnv:
 
     def state_dict(self) -> dict[str, Any]:
         """All that decides the coming steps: the worlds, their running returns and the generator."""
-        return {"state": {f.name: getattr(self.state, f.name).clone() for f in dataclasses.fields(self.state)},
-                "return": self._ret.clone(), "rng": self.generator.get_state()}
+        return {"state": {f.name: getattr(self.state, f.name).cpu().clone() for f in dataclasses.fields(self.state)},
+                "return": self._ret.cpu().clone(), "rng": self.generator.get_state()}
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         """Continue from a state_dict(); the env must have been reset (it gives the state's type)."""
-        self.state = dataclasses.replace(self.state, **d["state"])
-        self._ret = d["return"].clone()
+        self.state = to_device(dataclasses.replace(self.state, **d["state"]), self.device)
+        self._ret = d["return"].clone().to(self.device)
         self.generator.set_state(d["rng"])
+
+
+def to_device(state: Any, device: torch.device) -> Any:
+    """A task state (a dataclass of tensors) with every field on `device`."""
+    if all(getattr(state, f.name).device == device for f in dataclasses.fields(state)):
+        return state
+    return dataclasses.replace(state, **{f.name: getattr(state, f.name).to(device) for f in dataclasses.fields(state)})

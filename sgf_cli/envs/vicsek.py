@@ -92,7 +92,7 @@ class Vicsek(Task):
         b, n = state.pos.shape[:2]
         geometry = pairs(state.pos, self.min_image)
         order, dist = nearest_first(geometry.dist)
-        obs = torch.empty(b, n, 2 + 5 * (n - 1), dtype=state.pos.dtype)
+        obs = torch.empty(b, n, 2 + 5 * (n - 1), dtype=state.pos.dtype, device=state.pos.device)
         obs[..., 0:2] = state.heading
         hx, hy = state.heading[:, None, :, 0].expand(b, n, n), state.heading[:, None, :, 1].expand(b, n, n)
         write_neighbours(obs[..., 2:], order, [(geometry.dx, self.r_v), (geometry.dy, self.r_v), (hx, 1.0), (hy, 1.0),
@@ -106,7 +106,7 @@ class Vicsek(Task):
     def state_from_vector(self, vec: torch.Tensor, t: torch.Tensor | None = None) -> VicsekState:
         b, n = vec.shape[0], self.n_agents
         pos, h = vec[:, : 2 * n].reshape(b, n, 2), vec[:, 2 * n :].reshape(b, n, 2)
-        return VicsekState(self.wrap(pos), h, torch.zeros(b, dtype=torch.long) if t is None else t)
+        return VicsekState(self.wrap(pos), h, torch.zeros(b, dtype=torch.long, device=vec.device) if t is None else t)
 
     def expert_action(self, state: VicsekState, noise: torch.Tensor) -> torch.Tensor:
         """The Vicsek rule with the given turn noise [B, N] (a pseudoscalar, like the action)."""
@@ -120,5 +120,5 @@ class Vicsek(Task):
 
     def scripted_action(self, state: VicsekState, generator: torch.Generator | None = None) -> torch.Tensor:
         b, n = state.pos.shape[:2]
-        xi = (torch.rand(b, n, generator=generator) * 2 - 1) * self.noise
+        xi = ((torch.rand(b, n, generator=generator) * 2 - 1) * self.noise).to(state.pos.device)  # drawn on the CPU
         return self.expert_action(state, xi)

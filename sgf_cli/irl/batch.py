@@ -30,6 +30,9 @@ class TransitionBatch:
     def __len__(self) -> int:
         return self.obs.shape[0]
 
+    def to(self, device: torch.device) -> TransitionBatch:
+        return TransitionBatch(*(getattr(self, f).to(device) for f in _FIELDS))
+
     def index(self, idx: torch.Tensor) -> TransitionBatch:
         return TransitionBatch(*(getattr(self, f).index_select(0, idx) for f in _FIELDS))  # ~5x a plain x[idx]
 
@@ -64,4 +67,4 @@ def transform_batch(batch: TransitionBatch, task: Task, g: torch.Tensor) -> Tran
 
 def random_elements(n: int, order: int, generator: torch.Generator | None = None) -> torch.Tensor:
     """n group elements drawn uniformly from the non-identity ones (indices 1..order-1)."""
-    return torch.randint(1, order, (n,), generator=generator)
+    return torch.randint(1, order, (n,), generator=generator)  # on the CPU; transforms move it to the data

@@ -149,7 +149,7 @@ def disc_payload(disc: Discriminator) -> dict:
     """What disc.pt holds: plain types and tensors (loadable with weights_only=True)."""
     spec = {k: (list(v) if isinstance(v, tuple) else v) for k, v in disc.spec.__dict__.items()}
     return {"format": DISC_FORMAT, "spec": spec, "task": {"name": disc.task.name, **disc.task.params()},
-            "state_dict": {k: v.detach().clone() for k, v in disc.state_dict().items()}}
+            "state_dict": {k: v.detach().cpu().clone() for k, v in disc.state_dict().items()}}
 
 
 def disc_from_payload(payload: dict, task: Task) -> Discriminator:

@@ -46,6 +46,7 @@ def transfers_to(source: Task, spec: DiscriminatorSpec, target: Task) -> str | N
     return None
 
 
-def retrainer(task: Task, disc: Discriminator, cfg: MappoConfig, seed: int) -> tuple[Mappo, RewardFn]:
+def retrainer(task: Task, disc: Discriminator, cfg: MappoConfig, seed: int,
+              device: str | torch.device = "cpu") -> tuple[Mappo, RewardFn]:
     """A fresh generator and the frozen reward it trains on: `trainer.train_iteration(reward)` per round."""
-    return Mappo(task, cfg, seed), learned_reward(disc)
+    return Mappo(task, cfg, seed, device), learned_reward(disc.to(device))

@@ -48,15 +48,16 @@ class AdversarialTrainer:
     """Owns the generator (Mappo), the discriminator and their random streams."""
 
     def __init__(self, task: Task, expert: TransitionBatch, mappo_cfg: MappoConfig, cfg: AdversarialConfig,
-                 seed: int = 0):
+                 seed: int = 0, device: str | torch.device = "cpu"):
         if len(expert) == 0:
             raise ValueError("demos: no expert transitions to learn from")
-        self.task, self.expert, self.cfg, self.seed = task, expert, cfg, int(seed)
-        self.mappo = Mappo(task, mappo_cfg, seed)
+        self.device = torch.device(device)
+        self.task, self.expert, self.cfg, self.seed = task, expert.to(self.device), cfg, int(seed)
+        self.mappo = Mappo(task, mappo_cfg, seed, self.device)
         self.generator = torch.Generator().manual_seed(self.seed + 7_777_777)
         torch_state = torch.random.get_rng_state()
         torch.manual_seed(self.seed + 99)  # the discriminator's init, without touching anyone's stream
-        self.disc: Discriminator = make_discriminator(task, cfg.disc)
+        self.disc: Discriminator = make_discriminator(task, cfg.disc).to(self.device)
         torch.random.set_rng_state(torch_state)
         self.opt = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc_lr)
         self.history: list[dict[str, float]] = []
@@ -75,8 +76,8 @@ class AdversarialTrainer:
         sums: dict[str, float] = {}
         logp_fn = self.logp if self.uses_logp else None
         for _ in range(self.cfg.disc_steps):
-            ie = torch.randint(len(self.expert), (self.cfg.disc_batch,), generator=self.generator)
-            ig = torch.randint(len(generated), (self.cfg.disc_batch,), generator=self.generator)
+            ie = torch.randint(len(self.expert), (self.cfg.disc_batch,), generator=self.generator).to(self.device)
+            ig = torch.randint(len(generated), (self.cfg.disc_batch,), generator=self.generator).to(self.device)
             loss, stats = self.disc.loss(self.expert.index(ie), generated.index(ig), logp_fn, self.cfg.sad,
                                          self.generator)
             if not math.isfinite(float(loss.detach())):

@@ -31,7 +31,7 @@ def fit_mean(actor: GaussianActor, obs: torch.Tensor, action: torch.Tensor, step
     """`steps` minibatch steps of the actor's mean onto `action` (rows of [R, obs_dim] -> [R, act_dim]);
     the final fit's mean squared error over every row."""
     for _ in range(steps):
-        idx = torch.randint(obs.shape[0], (min(batch, obs.shape[0]),), generator=generator)
+        idx = torch.randint(obs.shape[0], (min(batch, obs.shape[0]),), generator=generator).to(obs.device)
         loss = (actor(obs[idx]) - action[idx]).square().mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()

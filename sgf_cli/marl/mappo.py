@@ -115,16 +115,20 @@ class Mappo:
 
     `seed` seeds the network init and action/minibatch sampling (self.generator) and, offset, the
     env. Nothing reads torch's global RNG, so two trainers in one process do not disturb each other.
+    Networks, worlds and rollouts live on `device`; every random draw is made on the CPU and moved, so a
+    seed starts the same run on any device.
     """
 
-    def __init__(self, task: Task, cfg: MappoConfig = MappoConfig(), seed: int = 0):
-        self.task, self.cfg, self.seed = task, cfg, int(seed)
+    def __init__(self, task: Task, cfg: MappoConfig = MappoConfig(), seed: int = 0, device: str | torch.device = "cpu"):
+        self.task, self.cfg, self.seed, self.device = task, cfg, int(seed), torch.device(device)
         self.generator = torch.Generator().manual_seed(self.seed)
         self.actor = GaussianActor(task.obs_dim, task.act_dim, cfg.hidden, cfg.log_std_init, self.generator)
         self.critic = CentralCritic(task.state_dim, task.obs_dim, cfg.critic_hidden, self.generator)
+        self.actor.to(self.device)
+        self.critic.to(self.device)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr, eps=1e-5)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, eps=1e-5)
-        self.env = VecEnv(task, cfg.num_envs, seed=self.seed + 1_000_003)
+        self.env = VecEnv(task, cfg.num_envs, seed=self.seed + 1_000_003, device=self.device)
         self.obs = self.env.reset()
         self.iteration = 0
         self.env_steps = 0
@@ -143,7 +147,7 @@ class Mappo:
         gs = env.global_state()
         for _ in range(T):
             mean = self.actor(obs)
-            action = mean + self.actor.log_std.exp() * torch.randn(mean.shape, generator=self.generator)
+            action = mean + self.actor.log_std.exp() * self._randn(mean.shape)
             logp = self.actor.log_prob_from_mean(mean, action)
             applied = action.clamp(-1.0, 1.0)
             out = env.step(applied)
@@ -167,7 +171,7 @@ class Mappo:
         obs_all, gs_all = torch.stack(obs_l), torch.stack(gs_l)
         next_obs, next_gs = torch.stack(nobs_l), torch.stack(ngs_l)
         self.env_steps += T * self.cfg.num_envs
-        empty = torch.zeros(0)
+        empty = torch.zeros(0, device=self.device)
         return Rollout(
             obs=obs_all, next_obs=next_obs, actions=torch.stack(act_l), applied_actions=torch.stack(app_l),
             logp=torch.stack(logp_l), values=self.critic.values(gs_all, obs_all),  # the critic is fixed: one pass
@@ -204,7 +208,7 @@ class Mappo:
         count = 0
         train_actor = self.iteration >= cfg.critic_warmup
         for _ in range(cfg.epochs):
-            perm = torch.randperm(m, generator=self.generator)
+            perm = torch.randperm(m, generator=self.generator).to(self.device)
             for start in range(0, m - mb + 1, mb):
                 idx = perm[start:start + mb]
                 self.actor_opt.zero_grad(set_to_none=True)
@@ -236,6 +240,9 @@ class Mappo:
                      action_std=float(self.actor.log_std.detach().exp().mean()), explained_variance=explained,
                      reward_mean=float(rewards.mean()))
         return stats
+
+    def _randn(self, shape: torch.Size) -> torch.Tensor:
+        return torch.randn(shape, generator=self.generator).to(self.device)
 
     def _losses(self, idx: torch.Tensor, x_actor: torch.Tensor, x_critic: torch.Tensor, act: torch.Tensor,
                 old_logp: torch.Tensor, adv_n: torch.Tensor, ret_n: torch.Tensor,
@@ -307,7 +314,7 @@ class Mappo:
             "critic_opt": self.critic_opt.state_dict(),
             "rng": self.generator.get_state(),
             **{f"env_{k}": v for k, v in self.env.state_dict().items()},  # env_state, env_return, env_rng
-            "obs": self.obs.clone(),
+            "obs": self.obs.cpu().clone(),
             "iteration": self.iteration,
             "env_steps": self.env_steps,
             "last_return": self._last_return,
@@ -323,24 +330,24 @@ class Mappo:
         self.critic_opt.load_state_dict(d["critic_opt"])
         self.generator.set_state(d["rng"])
         self.env.load_state_dict({k: d[f"env_{k}"] for k in ("state", "return", "rng")})
-        self.obs = d["obs"].clone()
+        self.obs = d["obs"].clone().to(self.device)
         self.iteration, self.env_steps = int(d["iteration"]), int(d["env_steps"])
         self._last_return = float(d["last_return"])
         self.history = [dict(h) for h in d["history"]]
 
     @classmethod
-    def from_state_dict(cls, task: Task, d: dict[str, Any]) -> Mappo:
+    def from_state_dict(cls, task: Task, d: dict[str, Any], device: str | torch.device = "cpu") -> Mappo:
         """A trainer rebuilt from a checkpoint's own config and seed, then restored."""
-        trainer = cls(task, config_from_dict(d["config"]), seed=int(d["seed"]))
+        trainer = cls(task, config_from_dict(d["config"]), seed=int(d["seed"]), device=device)
         trainer.load_state_dict(d)
         return trainer
 
 
 def actor_policy(actor: GaussianActor, deterministic: bool = True,
                  generator: torch.Generator | None = None) -> Policy:
-    def act(state: Any, obs: torch.Tensor) -> torch.Tensor:
+    def act(state: Any, obs: torch.Tensor) -> torch.Tensor:  # rollouts run on the CPU, the actor maybe not
         with torch.no_grad():
-            return actor.act(obs, deterministic, generator).clamp(-1.0, 1.0)
+            return actor.act(obs.to(actor.log_std.device), deterministic, generator).clamp(-1.0, 1.0).to(obs.device)
 
     return act
 

@@ -70,7 +70,7 @@ class GaussianActor(nn.Module):
         mean = self(obs)
         if deterministic:
             return mean
-        return mean + self.log_std.exp() * torch.randn(mean.shape, generator=generator)
+        return mean + self.log_std.exp() * torch.randn(mean.shape, generator=generator).to(mean.device)
 
     def log_prob_from_mean(self, mean: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         z = (action - mean) * torch.exp(-self.log_std)
@@ -96,7 +96,7 @@ def policy_payload(actor: GaussianActor, task: Any, meta: dict | None = None) ->
         "obs_dim": actor.obs_dim,
         "act_dim": actor.act_dim,
         "hidden": list(actor.hidden),
-        "state_dict": {k: v.detach().clone() for k, v in actor.state_dict().items()},
+        "state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
         "meta": dict(meta or {}),
     }
 

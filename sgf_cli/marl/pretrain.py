@@ -54,7 +54,8 @@ def imitate(actor: GaussianActor, task: Task, teacher: Policy, cfg: ImitationCon
     the actor's observation normaliser from those states. Returns the final fit's mean squared error;
     `progress(mse)` hears of every round."""
     gen = generator if generator is not None else torch.Generator().manual_seed(0)
-    env = VecEnv(task, cfg.num_envs, seed=int(torch.randint(2**31 - 1, (1,), generator=gen)))
+    env = VecEnv(task, cfg.num_envs, seed=int(torch.randint(2**31 - 1, (1,), generator=gen)),
+                 device=actor.log_std.device)
     opt = torch.optim.Adam(actor.net.parameters(), lr=cfg.lr)
 
     def student(state, obs):

@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from sgf_cli.errors import SgfError
+from sgf_cli.errors import Interrupted, SgfError
 
 HELP = {"help_option_names": ["-h", "--help"]}
 app = typer.Typer(
@@ -659,6 +659,9 @@ def main() -> None:
     except SgfError as e:
         typer.echo(f"error: {e}", err=True)
         sys.exit(2)
+    except Interrupted as e:
+        typer.echo(str(e), err=True)
+        sys.exit(130)
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         sys.exit(130)

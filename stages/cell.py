@@ -356,8 +356,10 @@ def run_cell(job: CellJob) -> dict[str, Any]:
     cell = job.cell
     demos = cell.demos_file
     if not demos.is_file():
-        raise SgfError(f"cell {cell.id}: no demos {demos} (run the team's stages first: "
-                       f"train_expert, collect, augment for {cell.team.name})")
+        prefix = {GRID_ROOT: "grid", PAPER_ROOT: "paper"}.get(cell.root)
+        how = (f"`dvc repro {prefix}_augment@{cell.team.name}`" if prefix else
+               f"`sgf sweep{' --study' if cell.root != GRID_ROOT else ''}`, which makes the team first")
+        raise SgfError(f"cell {cell.id}: no demos {demos} (make its team first: {how})")
     cell.metrics.unlink(missing_ok=True)  # from here on the cell is not complete
     t0 = time.perf_counter()
     trained = train.run(job.task, job.train, demos, cell.model)

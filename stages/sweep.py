@@ -68,8 +68,8 @@ class SweepResult:
 
 def _name(job: TeamJob | CellJob) -> str:
     if isinstance(job, TeamJob):
-        return f"team {job.team.root}/{job.team.name}"
-    return f"cell {job.cell.root}/{job.cell.id}"
+        return f"team {job.team.dir}"
+    return f"cell {job.cell.dir}"
 
 
 def _log_path(job: TeamJob | CellJob) -> Path:

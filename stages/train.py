@@ -24,7 +24,7 @@ from tqdm import tqdm
 from sgf_cli import __version__, methods
 from sgf_cli.config import TaskConfig, TrainConfig, make_task, torch_device
 from sgf_cli.data import file_sha256, read_demos, read_meta
-from sgf_cli.errors import SgfError
+from sgf_cli.errors import Interrupted, SgfError
 from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_payload
 from sgf_cli.irl.plateau import Plateau
@@ -210,6 +210,10 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
                 with atomic_file(ckpt) as tmp:
                     write_torch_file({"identity": identity, "config": asdict(cfg),
                                       "demos_sha256": demos_info["sha256"], "trainer": trainer.state_dict()}, tmp)
+    except KeyboardInterrupt:
+        done = trainer.round - trainer.round % cfg.checkpoint_every
+        raise Interrupted(f"interrupted; `sgf train --resume` continues from {work} (its checkpoint at round "
+                          f"{done})") from None
     finally:
         bar.close()
         tracker.close()

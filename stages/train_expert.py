@@ -29,7 +29,7 @@ import typer
 from sgf_cli import __version__
 from sgf_cli.config import TaskConfig, TrainExpertConfig, make_task, torch_device
 from sgf_cli.envs import Task
-from sgf_cli.errors import SgfError
+from sgf_cli.errors import Interrupted, SgfError
 from sgf_cli.evaluation.rollout import Policy, random_policy, rollout, scripted_policy
 from sgf_cli.marl import Mappo, MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
@@ -219,6 +219,10 @@ def _loop(trainer: Mappo, cfg: TrainExpertConfig, work: Path, live: Tracker, war
                              "steps/s": f"{stats['agent_steps_per_s']:.0f}"}, refresh=False)
             if trainer.iteration % cfg.checkpoint_every == 0:
                 _save_checkpoint(trainer, cfg, work, warm)
+    except KeyboardInterrupt:
+        done = trainer.iteration - trainer.iteration % cfg.checkpoint_every
+        raise Interrupted(f"interrupted; `sgf train-expert --resume` continues from {work} (its checkpoint at "
+                          f"iteration {done})") from None
     finally:
         bar.close()
 

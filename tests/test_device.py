@@ -7,13 +7,13 @@ from dataclasses import replace
 
 import pytest
 import torch
+from test_train import TASK, TINY, demos  # noqa: F401
 
 from sgf_cli.config import TrainConfig, TrainExpertConfig, torch_device
 from sgf_cli.envs import VecEnv, get_task
 from sgf_cli.errors import SgfError
 from sgf_cli.marl.mappo import Mappo, MappoConfig
 from stages import train, train_expert
-from test_train import TASK, TINY, demos  # noqa: F401
 
 CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device (CI is CPU-only)")
 SMALL = MappoConfig(num_envs=4, rollout_steps=20, epochs=1, minibatches=2)

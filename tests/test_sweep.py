@@ -64,7 +64,7 @@ def test_sweep_failures_reruns_and_ray_alike(tmp_path, monkeypatch):
 
     # A failing cell is reported with its error, and the others go on.
     assert res.exit_code == 1, res.output
-    assert f"failed cell data/grid/{BAD.id}" in res.output and "99999" in res.output
+    assert f"failed cell data/grid/cells/{BAD.id}" in res.output and "99999" in res.output
     assert "2 run, 0 already complete, 1 failed" in res.output  # the team and the good cell
     half, done = GOOD
     assert (project / done.metrics).is_file() and (project / done.model / "policy.pt").is_file()
@@ -77,8 +77,8 @@ def test_sweep_failures_reruns_and_ray_alike(tmp_path, monkeypatch):
     stamp = (project / done.metrics).stat().st_mtime_ns
     sets = ["grid.demos=[20]", "grid.variants=[none, sad]"]
     res = sweep.run(params, sets, SweepConfig(jobs=1))
-    assert res.skipped == [f"cell data/grid/{done.id}"]
-    assert res.done == [f"cell data/grid/{half.id}"] and not res.failed
+    assert res.skipped == [f"cell data/grid/cells/{done.id}"]
+    assert res.done == [f"cell data/grid/cells/{half.id}"] and not res.failed
     assert (project / done.metrics).stat().st_mtime_ns == stamp
     assert (project / half.metrics).is_file() and (project / half.model / "policy.pt").stat().st_size > 100
     # Other training parameters make every cell stale: nothing would be skipped.
@@ -104,7 +104,7 @@ def _ray_writes_what_local_wrote(project: Path, other: Path, monkeypatch) -> Non
         res = sweep.run(params, None, SweepConfig(backend="ray", jobs=2))
     finally:
         ray.shutdown()
-    assert sorted(res.done) == sorted(f"cell data/grid/{c.id}" for c in GOOD) and not res.failed
+    assert sorted(res.done) == sorted(f"cell data/grid/cells/{c.id}" for c in GOOD) and not res.failed
     for c in GOOD:
         assert _metrics(other, c) == _metrics(project, c)
         mine, theirs = (torch.load(p / c.model / "policy.pt", weights_only=False) for p in (other, project))
@@ -183,7 +183,7 @@ def test_a_team_made_with_other_configs_is_remade(tmp_path, monkeypatch):
     assert not team_complete(sweep.team_job(job.team, params))
     (project / job.team.expert / ".sgf-output").unlink()  # and by an sgf older than the output markers
     res = sweep.run(params, ["collect.episodes=4"], SweepConfig(jobs=1))
-    assert not res.failed and res.done == ["team data/grid/rendezvous-n3", f"cell data/grid/{_cell_id()}"]
+    assert not res.failed and res.done == ["team data/grid/teams/rendezvous-n3", f"cell data/grid/cells/{_cell_id()}"]
     assert team_complete(job)
 
 

@@ -243,3 +243,23 @@ def test_task_and_n_come_from_the_demo_file(demos, tmp_path, monkeypatch, capsys
                            "--num-envs", "2", "--out", "m")
     assert code == 0, err
     assert json.loads((tmp_path / "m" / "train.json").read_text())["task_params"]["n_agents"] == 3
+
+
+def test_ctrl_c_says_how_to_resume(demos, tmp_path, monkeypatch, capsys):
+    from cli_support import run_cli
+
+    from sgf_cli.irl.trainer import AdversarialTrainer
+
+    real = AdversarialTrainer.train_round
+
+    def interrupt_at_round_3(self):
+        if self.round == 2:
+            raise KeyboardInterrupt
+        return real(self)
+
+    monkeypatch.setattr(AdversarialTrainer, "train_round", interrupt_at_round_3)
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(monkeypatch, capsys, "train", "--demos", str(demos["aug"]), "--iterations", "4",
+                           "--num-envs", "2", "--set", "train.checkpoint_every=1", "--out", "m")
+    assert code == 130 and "`sgf train --resume` continues from m.partial (its checkpoint at round 2)" in err
+    assert (tmp_path / "m.partial" / "checkpoint.pt").is_file() and not (tmp_path / "m").exists()

@@ -10,27 +10,22 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from test_train import TASK, TINY, demos  # noqa: F401  (the module's demo files)
 
-from sgf_cli.config import AugmentConfig, CollectConfig, EvaluateConfig, TaskConfig, TrainConfig
+from sgf_cli.config import EvaluateConfig
 from sgf_cli.envs import get_task
 from sgf_cli.irl.discriminator import disc_from_payload
 from sgf_cli.irl.retrain import learned_reward
 from sgf_cli.irl.trainer import rollout_transitions
 from sgf_cli.marl.mappo import Mappo, MappoConfig
-from stages import augment, collect, evaluate, retrain, train
-
-TASK = TaskConfig(name="rendezvous", n_agents=3, params={"max_steps": 30})
-TINY = TrainConfig(n_demos=60, iterations=2, num_envs=8, rollout_steps=30, epochs=2, minibatches=2, disc_steps=2,
-                   disc_batch=64, checkpoint_every=1)
+from stages import evaluate, retrain, train
 
 
 @pytest.fixture(scope="module")
-def models(tmp_path_factory) -> dict[str, Path]:
+def models(tmp_path_factory, demos) -> dict[str, Path]:  # noqa: F811
     d = tmp_path_factory.mktemp("retrain")
-    collect.run(TASK, CollectConfig(expert="scripted", episodes=12, seed=1), d / "demos.parquet")
-    augment.run(AugmentConfig(), d / "demos.parquet", d / "aug.parquet", None)
-    train.run(TASK, TINY, d / "aug.parquet", d / "state")
-    train.run(TASK, replace(TINY, disc_input="obs", shared_disc=True), d / "aug.parquet", d / "obs-shared")
+    train.run(TASK, TINY, demos["aug"], d / "state")
+    train.run(TASK, replace(TINY, disc_input="obs", shared_disc=True), demos["aug"], d / "obs-shared")
     return {"state": d / "state", "obs-shared": d / "obs-shared"}
 
 

@@ -105,6 +105,7 @@ evaluate:
   seed: 12345
   expert: ""                          # the expert to compare with; empty: the one recorded in the demos the model learned from
   recovery_episodes: 8                # held-out episodes per policy for the reward-recovery correlations
+  clip: true                          # also write OUT/clip.gif, the learned policy beside the expert (2-3 CPU-s)
 
 # sgf export: policy.onnx + policy.json for the robot side.
 export:

@@ -91,6 +91,46 @@ def rollout(
     stage.run(_task_cfg(params, set_, task, n_agents), policy=policy, episodes=episodes, seed=seed)
 
 
+@app.command()
+def render(
+    policy: Annotated[list[str] | None, typer.Option(
+        "--policy", metavar="[LABEL=]P", help="A panel: scripted | random | a law of the task (pursuit: cornering) "
+        "| a trained folder or policy.pt; repeatable, side by side from the same start state. LABEL= names the "
+        "panel (default: the law, or the run's method from train.json).")] = None,
+    demos: Annotated[Path | None, typer.Option(
+        help="Instead of policies: a demo file (Parquet) whose episode to show; an augmented one shows every group "
+        "image (3 x 3 for D4).")] = None,
+    episode: Annotated[int, typer.Option(help="Which episode of --demos.")] = 0,
+    out: Annotated[Path, typer.Option(help="File to write: .gif (no ffmpeg needed) or .mp4.")] = Path(
+        "data/render.gif"),
+    task: TaskOpt = None,
+    n_agents: AgentsOpt = None,
+    seed: Annotated[int, typer.Option(help="Seeds the start state (and each policy with seed + 1), as sgf rollout "
+                                      "--episodes 1 --seed does.")] = 0,
+    steps: Annotated[int, typer.Option(help="Steps to show; 0: the whole episode.")] = 0,
+    every: Annotated[int, typer.Option(help="Draw every k-th step (and the last).")] = 1,
+    fps: Annotated[float, typer.Option(help="Frames per second of the video (the tasks' dt is 0.1 s).")] = 20.0,
+    dpi: Annotated[int, typer.Option(help="Pixels per inch of the 4-inch panels (3-inch in a 3 x 3 grid).")] = 80,
+    params: ParamsOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Watch what was learned: policies side by side on the same start state with each panel's running true
+    return (e.g. --policy expert=data/expert --policy data/model), or a recorded demo episode (--demos). A
+    policy file plays its own task and N unless --task/--n-agents name one; built-ins play params.yaml's."""
+    from stages import render as stage
+
+    if (policy is None) == (demos is None):
+        raise SgfError("render: name the policies (--policy, repeatable) or a demo file (--demos), not both")
+    if demos is not None:
+        if task is not None or n_agents is not None:
+            raise SgfError("render: --task/--n-agents do not apply to --demos (the file names its task)")
+        stage.run_demos(demos, episode, out, steps=steps, every=every, fps=fps, dpi=dpi)
+        return
+    named = task is not None or n_agents is not None
+    stage.run_policies(_task_cfg(params, set_, task, n_agents), policy or [], out, prefer_file=not named, seed=seed,
+                       steps=steps, every=every, fps=fps, dpi=dpi)
+
+
 @bench_app.command("envs")
 def bench_envs(
     tasks: Annotated[str, typer.Option(help="Comma-separated tasks.")] = "rendezvous,pursuit,vicsek",
@@ -326,16 +366,19 @@ def evaluate(
     seed: Annotated[int | None, typer.Option(help="Random seed (evaluate.seed).")] = None,
     expert: Annotated[str | None, typer.Option(help="Expert to compare with (default: the one that made the demos) "
                                                "(evaluate.expert).")] = None,
+    clip: Annotated[bool | None, typer.Option("--clip/--no-clip", help="Also write OUT/clip.gif, the learned policy "
+                                              "beside the expert on the first episode (evaluate.clip).")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
 ) -> None:
     """True return of a learned policy beside the expert and a random policy, the normalised score, and how
-    well the learned reward explains the true one (correlations, reward landscape)."""
+    well the learned reward explains the true one (correlations, reward landscape), and a clip to watch."""
     from sgf_cli.config import EvaluateConfig, load
     from stages import evaluate as stage
 
-    cfg = load(EvaluateConfig, "evaluate", _params(params), set_, episodes=episodes, seed=seed, expert=expert)
+    cfg = load(EvaluateConfig, "evaluate", _params(params), set_, episodes=episodes, seed=seed, expert=expert,
+               clip=clip)
     stage.run(None, cfg, model, out, force=force)
 
 

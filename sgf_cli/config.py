@@ -124,6 +124,9 @@ class EvaluateConfig:
     seed: int = 12345
     expert: str = ""  # the expert to compare with; empty: the one recorded in the demos the model learned from
     recovery_episodes: int = 8  # held-out episodes per policy for the reward-recovery correlations
+    # OUT/clip.gif, the learned policy beside the expert (2-3 CPU-s a run); hashed as absent while on, so the cells
+    # evaluated before it existed stay complete (they just have no clip).
+    clip: bool = field(default=True, metadata={"hash_absent": True})
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """`sgf evaluate`: a learned policy's true return beside the expert's and a random policy's, the
 normalised score, and how well the learned reward explains the true one.
 
-OUT: metrics.json (for DVC), reward_landscape.png, returns.png.
+OUT: metrics.json (for DVC), reward_landscape.png, returns.png, and with evaluate.clip clip.gif (the learned
+policy beside the expert on the evaluation's first episode; see stages/render.py).
 """
 
 from __future__ import annotations
@@ -75,6 +76,16 @@ def _check_recorded_expert(spec: str, info: dict, task) -> None:
                        f"{want[:12]}); pass --expert to compare with another")
 
 
+def _clip(path: Path, task, expert_spec: str, learned_pol, info: dict, cfg: EvaluateConfig) -> None:
+    """A short GIF to watch (~2-3 CPU-s): the expert (freshly seeded, as for its rollout) beside the learned policy."""
+    from sgf_cli.evaluation.report import method_label
+    from stages.render import write_clip
+
+    name = method_label(info["algo"], info.get("variant") or "none") if info.get("algo") else "learned"
+    write_clip(path, task, {"expert": load_policy(expert_spec, task, seed=cfg.seed + 1), name: learned_pol}, cfg.seed,
+               cfg.episodes)
+
+
 def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Path, force: bool, info: dict,
          expert_spec: str) -> dict:
     actor, task_params, _ = load_policy_file(model / "policy.pt")
@@ -138,6 +149,8 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
                            state, task, f"learned reward of agent 0 ({label})")
         plot_returns(tmp / "returns.png", {"learned": learned, "expert": expert, "random": rand},
                      f"{task.name} N={task.n_agents}: true return over {cfg.episodes} episodes")
+        if cfg.clip:
+            _clip(tmp / "clip.gif", task, expert_spec, learned_pol, info, cfg)
     typer.echo(f"{task.name} N={task.n_agents} {label}: return {learned['return_mean']:.2f} ± "
                f"{learned['return_std']:.2f} (expert {expert['return_mean']:.2f}, random {rand['return_mean']:.2f}); "
                f"normalised score {score:.3f}; reward corr. expert {c_ex.pearson:.2f}/{c_ex.spearman:.2f}, "

@@ -387,10 +387,15 @@ def main_figure(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]):
         ax.text(0.5, 0.5, "no grid runs", ha="center", va="center")
         ax.set_axis_off()
         return fig
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.8), squeeze=False)
+    # Constrained layout keeps the two-line title and the legend below the panels inside the figure (tight_layout
+    # ignored the suptitle: it was cut off at the top, and wider than a one-panel figure).
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.4), squeeze=False, layout="constrained")
     experts = group(runs, ("task", "n_agents"), "expert_return")
-    colors = {"ma-gail": "tab:blue", "ma-airl": "tab:red", "bc": "tab:brown"}
+    # One colour per method (algo, variant): the grid's baseline and S- variant of one algo used to share it.
+    colors = {("ma-gail", "none"): "tab:blue", ("ma-gail", "sad"): "tab:green", ("ma-airl", "none"): "tab:orange",
+              ("ma-airl", "sad"): "tab:red", ("bc", "none"): "tab:brown", ("bc", "sad"): "tab:pink"}
     styles = {"none": ("--", "o"), "normal": (":", "s"), "sad": ("-", "D")}
+    legend: dict[str, Any] = {}
     for ax, (t, n) in zip(axes[0], panels, strict=True):
         for a in ALGOS:
             for v in ("none", "sad"):  # the paper's four methods; the ablation is a table
@@ -399,23 +404,26 @@ def main_figure(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]):
                 if not pts:
                     continue
                 ls, mk = styles[v]
+                color = colors.get((a, v), "tab:gray")
                 xs = [d for d, _ in pts]
                 ys = [s.mean for _, s in pts]
                 es = [0.0 if math.isnan(s.std) else s.std for _, s in pts]
-                ax.errorbar(xs, ys, yerr=es, color=colors[a], ls=ls, marker=mk, capsize=3, label=method_label(a, v))
+                line = ax.errorbar(xs, ys, yerr=es, color=color, ls=ls, marker=mk, capsize=3, label=method_label(a, v))
+                legend.setdefault(method_label(a, v), line)
                 ref = [(d, paper_value(paper, t, n, d, a, v)) for d in xs]
                 ref = [(d, p.mean) for d, p in ref if p is not None and p.demos is not None]
                 if ref:
-                    ax.scatter(*zip(*ref, strict=True), facecolors="none", edgecolors=colors[a], marker=mk, s=60)
+                    ax.scatter(*zip(*ref, strict=True), facecolors="none", edgecolors=color, marker=mk, s=60)
         if experts.get((t, n)):
-            ax.axhline(float(np.mean(experts[t, n])), color="k", ls="-", lw=1, label="expert")
+            legend.setdefault("expert", ax.axhline(float(np.mean(experts[t, n])), color="k", ls="-", lw=1))
         ax.set_title(f"{t}, N = {n}")
         ax.set_xlabel("demonstrations M (joint transitions)")
         ax.set_ylabel("true return")
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7, loc="best")
-    fig.suptitle("Return against the number of demonstrations (open markers: the paper)", fontsize=10)
-    fig.tight_layout()
+    fig.legend(list(legend.values()), list(legend), loc="outside lower center", ncols=min(len(legend), 3 * len(panels)),
+               fontsize=8)
+    fig.suptitle("Return against the number of demonstrations\n(mean ± std over seeds; open markers: the paper)",
+                 fontsize=10)
     return fig
 
 

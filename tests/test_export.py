@@ -106,7 +106,10 @@ def test_export_and_deploy_commands(tmp_path):
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["completed"] and m["n_agents"] == 3 and m["algo"] == "ma-airl" and m["variant"] == "sad"
     r = _sgf("deploy", "--backend", "sim", "--policy", str(tmp_path / "export"), "--duration", "1", "--out",
-             str(tmp_path / "run2"), cwd=tmp_path)
+             str(tmp_path / "run-own"), cwd=tmp_path)  # no flag: the export's own task and N (params.yaml says 5)
+    assert r.returncode == 0, r.stderr
+    r = _sgf("deploy", "--backend", "sim", "--policy", str(tmp_path / "export"), "--n-agents", "5", "--duration",
+             "1", "--out", str(tmp_path / "run5"), cwd=tmp_path)
     assert r.returncode == 2 and "policy.json is for rendezvous with 3 agents" in r.stderr
     r = _sgf("deploy", "--backend", "sim", "--policy", str(tmp_path / "export"), "--n-agents", "3", "--robots", "4",
              "--duration", "1", "--out", str(tmp_path / "run2"), cwd=tmp_path)

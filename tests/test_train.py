@@ -11,7 +11,7 @@ import torch
 
 from sgf_cli.cli import app
 from sgf_cli.config import EvaluateConfig, TaskConfig, TrainConfig
-from sgf_cli.errors import SgfError
+from sgf_cli.errors import Interrupted, SgfError
 from stages import augment, collect, evaluate, train
 
 TASK = TaskConfig(name="rendezvous", n_agents=3, params={"max_steps": 30})
@@ -86,7 +86,7 @@ def killed_then_resumed(demos, out: Path, cfg: TrainConfig, killed_at: int, monk
         return real(self)
 
     monkeypatch.setattr(tr.AdversarialTrainer, "train_round", dies)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(Interrupted):  # a Ctrl-C, turned into how to resume
         train.run(TASK, cfg, demos["aug"], out)
     assert not out.exists() and (out.with_name(out.name + ".partial") / "checkpoint.pt").is_file()
     monkeypatch.setattr(tr.AdversarialTrainer, "train_round", real)

@@ -13,7 +13,7 @@ import torch
 
 from sgf_cli.config import TaskConfig, TrainExpertConfig, make_task
 from sgf_cli.envs import get_task
-from sgf_cli.errors import SgfError
+from sgf_cli.errors import Interrupted, SgfError
 from sgf_cli.marl import Mappo
 from stages import train_expert
 from stages.io import MARKER, MARKER_TEXT
@@ -89,7 +89,7 @@ def test_resume_after_a_kill_is_exact(straight, tmp_path, monkeypatch):
         return real(self, reward_fn)
 
     monkeypatch.setattr(Mappo, "train_iteration", dies_at_3)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(Interrupted):  # a Ctrl-C, turned into how to resume
         train_expert.run(TASK, CFG, out)
     monkeypatch.setattr(Mappo, "train_iteration", real)
     assert not out.exists()  # nothing finished, nothing claimed

@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from sgf_cli.errors import Interrupted, SgfError
+from sgf_cli.errors import Interrupted, SafetyStop, SgfError
 
 HELP = {"help_option_names": ["-h", "--help"]}
 app = typer.Typer(
@@ -468,7 +468,8 @@ def deploy(
     """Deploy: poses -> sim-frame state -> observe -> ONNX policy -> point-mass integrator -> safety filter
     (speed and turn-rate clamps, geofence, separation, stale-pose watchdog, e-stop) -> kinematic map ->
     geometry_msgs/Twist per robot at a fixed rate. Preflight first (recorded pairs, fresh poses inside the
-    arena, heading test); zero commands to every robot on every exit. Exit 2 when a fault stopped the run."""
+    arena, heading test); zero commands to every robot on every exit. Exit 3 when the safety layer stopped the
+    run (2: bad input)."""
     if ctx.invoked_subcommand is not None:
         return
     from stages import deploy as stage
@@ -699,6 +700,9 @@ def main() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         app()
+    except SafetyStop as e:
+        typer.echo(f"error: {e}", err=True)
+        sys.exit(3)
     except SgfError as e:
         typer.echo(f"error: {e}", err=True)
         sys.exit(2)

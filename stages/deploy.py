@@ -26,7 +26,7 @@ from sgf_cli.deploy.loop import Controller, DeployAbort, DeployOptions, FleetVie
 from sgf_cli.deploy.protocol import is_loopback
 from sgf_cli.deploy.runner import PolicyMismatch, verify
 from sgf_cli.deploy.simulator import Fault, FleetSim, SimParams, parse_fault
-from sgf_cli.errors import SgfError
+from sgf_cli.errors import SafetyStop, SgfError
 from stages.io import atomic_dir, claim, write_json
 
 BUILTIN = ("scripted", "random")
@@ -240,7 +240,7 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
         raise SystemExit(143 if result.interrupted == "SIGTERM" else 130)
     if not result.completed:
         where = f" after {metrics.get('duration_s', 0):.1f} s" if len(result.log) else " before moving"
-        raise SgfError(f"deploy: stopped{where}: {result.reason}")
+        raise SafetyStop(f"deploy: stopped{where}: {result.reason}")
     return metrics
 
 

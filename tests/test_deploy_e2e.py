@@ -99,7 +99,7 @@ def test_operator_estop_stops_every_robot(tmp_path, export):
         truth = standin.stop()
     finally:
         standin.kill()
-    assert rc == 2 and "e-stop on /sgf/estop" in err.read_text()
+    assert rc == 3 and "e-stop on /sgf/estop" in err.read_text()
     _assert_zero_at_the_end(truth, t_exit)
     for c in commands_by_robot(truth).values():
         moving = c[np.abs(c[:, 1:]).sum(-1) > 0]

@@ -43,7 +43,7 @@ def test_a_pose_fault_stops_that_robot_within_half_a_second(tmp_path, export, ki
     watchdog timeout, one tick and a transport allowance) the stand-in, an independent listener, hears only
     zeros for limo2; the run ends with every robot at zero."""
     rc, err, truth = _deploy_under(tmp_path, export, 0, f"{kind}:limo2@2.5", 8)
-    assert rc == 2 and "limo2" in err and says in err, err
+    assert rc == 3 and "limo2" in err and says in err, err
     t_fault = truth["t_first_command"] + 2.5
     cmds = commands_by_robot(truth)
     before = cmds[1][cmds[1][:, 0] < t_fault]
@@ -66,7 +66,7 @@ def test_yaw_flip_fails_the_preflight_and_the_check(tmp_path, export):
         truth = standin.stop()
     finally:
         standin.kill()
-    assert rc == 2 and "heading test failed" in err and "limo3" in err and "flipped" in err
+    assert rc == 3 and "heading test failed" in err and "limo3" in err and "flipped" in err
     assert not (tmp_path / "deploy").exists()  # nothing ran, nothing written
     for c in commands_by_robot(truth).values():
         assert np.abs(c[:, 1:3]).max() <= 0.08 + 1e-12 and np.all(c[:, 3] == 0) and np.all(c[-1, 1:] == 0)
@@ -78,7 +78,7 @@ def test_yaw_flip_fails_the_preflight_and_the_check(tmp_path, export):
 
 def test_socket_loss_aborts_and_the_zeros_follow(tmp_path, export):
     rc, err, truth = _deploy_under(tmp_path, export, 2, "socket-loss@2.5-3.0", 8)
-    assert rc == 2 and "connection to the fleet lost" in err
+    assert rc == 3 and "connection to the fleet lost" in err
     assert truth["dropped_clients"] >= 1
     t_back = truth["t_first_command"] + 3.0
     for c in commands_by_robot(truth).values():
@@ -91,7 +91,7 @@ def test_a_long_socket_loss_still_ends_with_every_robot_at_zero(tmp_path, export
     0.22 m/s: deploy keeps reconnecting and sending zeros until they are confirmed. The stand-in's ground
     truth (an independent record of what each robot received) ends with zeros for every robot."""
     rc, err, truth = _deploy_under(tmp_path, export, 2, "socket-loss@2.5-6.0", 8)
-    assert rc == 2 and "connection to the fleet lost" in err and "NOT confirmed" not in err
+    assert rc == 3 and "connection to the fleet lost" in err and "NOT confirmed" not in err
     t_back = truth["t_first_command"] + 6.0
     for c in commands_by_robot(truth).values():
         assert c[-1, 0] >= t_back and np.all(c[-1, 1:] == 0.0)

@@ -100,9 +100,16 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
         _check_recorded_expert(expert_spec, info, task)
     expert_pol = load_policy(expert_spec, task, seed=cfg.seed + 1)
     rand_pol = random_policy(task, torch.Generator().manual_seed(cfg.seed + 2))
-    learned = rollout(task, learned_pol, cfg.episodes, cfg.seed).summary()
-    expert = rollout(task, expert_pol, cfg.episodes, cfg.seed).summary()
-    rand = rollout(task, rand_pol, cfg.episodes, cfg.seed).summary()
+    from tqdm import tqdm
+
+    bar = tqdm(total=5, desc=f"evaluate {model}", unit="phase", leave=False)  # on stderr, gone when done
+    scores = {}
+    for name, pol in (("learned", learned_pol), ("expert", expert_pol), ("random", rand_pol)):
+        bar.set_postfix_str(f"{cfg.episodes} episodes of the {name} policy")
+        scores[name] = rollout(task, pol, cfg.episodes, cfg.seed).summary()
+        bar.update(1)
+    learned, expert, rand = scores["learned"], scores["expert"], scores["random"]
+    bar.set_postfix_str("reward recovery")
     gap = expert["return_mean"] - rand["return_mean"]
     score = (learned["return_mean"] - rand["return_mean"]) / gap if abs(gap) > 1e-9 else math.nan
 
@@ -142,6 +149,8 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
     state = task.state_from_vector(ex_demos.state[row : row + 1], ex_demos.step[row : row + 1].long())
     landscape = None if disc is None else reward_landscape(disc, task, state, 0, ex_demos.action[row : row + 1].clone())
     label = f"{info.get('algo')} {info.get('variant')} M={info.get('demos')}"
+    bar.update(1)
+    bar.set_postfix_str("figures" + (" and clip" if cfg.clip else ""))
     with atomic_dir(out, force=force) as tmp:
         write_json(tmp / "metrics.json", metrics)
         if landscape is not None:
@@ -151,6 +160,8 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
                      f"{task.name} N={task.n_agents}: true return over {cfg.episodes} episodes")
         if cfg.clip:
             _clip(tmp / "clip.gif", task, expert_spec, learned_pol, info, cfg)
+    bar.update(1)
+    bar.close()
     typer.echo(f"{task.name} N={task.n_agents} {label}: return {learned['return_mean']:.2f} ± "
                f"{learned['return_std']:.2f} (expert {expert['return_mean']:.2f}, random {rand['return_mean']:.2f}); "
                f"normalised score {score:.3f}; reward corr. expert {c_ex.pearson:.2f}/{c_ex.spearman:.2f}, "

@@ -180,7 +180,8 @@ study:
   seeds: [0, 1, 2, 3, 4]
   confirm:                            # per task, chosen on its pilot (seeds 100, 101, eval seed 777) by a rule
     rendezvous: 300                   # fixed beforehand: the M of the largest mean score gap S- minus baseline
-  retrain: []                         # tasks whose cells at the confirmatory M also train a fresh policy on the
+    vicsek: 30                        # (vicsek's pilot gaps: -0.14, +0.19, +0.07, -0.07, +0.13 at M = 10 ... 1000)
+  retrain: [rendezvous, vicsek]       # tasks whose cells at the confirmatory M also train a fresh policy on the
                                       # frozen learned reward (sgf retrain) and score it
   sets: [train_expert.expert=scripted]  # the PD law is the rendezvous expert (MAPPO's equals it: -25.71 vs -25.70)
 

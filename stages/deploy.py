@@ -299,16 +299,16 @@ def _print_check(rep: dict, cfg: DeployConfig) -> None:
     where = cfg.url if cfg.backend == "rosbridge" else "the sim backend"
     known = "listed by rosapi" if rep["topics_known"] else "not listable (no rosapi)"
     typer.echo(f"deploy check on {where}: listened {rep['listened_s']} s; topics {known}")
-    typer.echo(f"{'robot':<10} {'rate Hz':>8} {'age ms':>7} {'jitter mm':>9} {'x':>7} {'y':>7} {'yaw':>6} "
-               f"{'heading':>8} {'latency':>8}  problems")
+    typer.echo(f"{'robot':<10} {'rate Hz':>8} {'age ms':>7} {'jitter mm':>9} {'x m':>7} {'y m':>7} {'yaw deg':>7} "
+               f"{'head. err deg':>13} {'latency ms':>10}  problems")
     for r in rep["robots"]:
         h = r.get("heading") or {}
         err = h.get("heading_error_deg")
-        lat = h.get("latency_s")
+        lat = None if h.get("latency_s") is None else 1000 * h["latency_s"]
         f = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
         typer.echo(f"{r['robot']:<10} {r['pose_rate_hz']:>8.1f} {f(r['pose_age_ms'], '7.1f'):>7} "
                    f"{f(r['position_jitter_mm'], '9.2f'):>9} {f(r['x'], '7.2f'):>7} {f(r['y'], '7.2f'):>7} "
-                   f"{f(r['yaw_deg'], '6.0f'):>6} {f(err, '7.1f'):>8} {f(lat, '7.3f'):>8}  "
+                   f"{f(r['yaw_deg'], '7.0f'):>7} {f(err, '13.1f'):>13} {f(lat, '10.0f'):>10}  "
                    f"{'; '.join(r['problems']) or 'ok'}")
     if not rep["heading_tested"]:
         typer.echo("heading and latency: not tested (needs --arm, and no problems above)", err=True)

@@ -208,3 +208,18 @@ def test_bad_inputs(tmp_path):
     with pytest.raises(SgfError, match="no such file or folder"):
         stage.run(ReportConfig(), [tmp_path / "nope"], tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_the_deploy_table_says_what_ran_where():
+    from sgf_cli.evaluation.report import real_table, real_title, where_deployed
+
+    sim = {"task": "rendezvous", "n_robots": 5, "policy": "p", "algo": "ma-airl", "variant": "sad",
+           "cumulative_distance": 600.0, "backend": "sim"}
+    standin = {**sim, "backend": "rosbridge", "url": "ws://127.0.0.1:9090"}
+    robots = {**sim, "backend": "rosbridge", "url": "ws://192.168.1.20:9090"}
+    assert [where_deployed(m) for m in (sim, standin, robots)] == ["simulated fleet", "loopback bridge (stand-in?)",
+                                                                   "robots"]
+    assert "nothing here ran on hardware" in real_title([sim, standin])
+    assert real_title([sim, robots]).startswith("Real robots")
+    table = real_table([sim, standin], [])
+    assert "| backend |" in table and "simulated fleet" in table and "loopback bridge" in table

@@ -313,7 +313,23 @@ def agents_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
 
 
 def _deploy_runs(deploys: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    return [{**m, "n_agents": _team_size(m)} for m in deploys]
+    return [{**m, "n_agents": _team_size(m), "where": where_deployed(m)} for m in deploys]
+
+
+def where_deployed(m: Mapping[str, Any]) -> str:
+    """'robots' only for a rosbridge run to another machine; the simulated fleet and a loopback bridge (the
+    stand-in, or a simulator on this machine) are not hardware, and the table must not read as if they were."""
+    if m.get("backend") == "sim":
+        return "simulated fleet"
+    url = str(m.get("url") or "")
+    host = url.split("://", 1)[-1].split("/", 1)[0].rsplit(":", 1)[0].strip("[]")
+    return "loopback bridge (stand-in?)" if host in ("127.0.0.1", "localhost", "::1") else "robots"
+
+
+def real_title(deploys: Sequence[Mapping[str, Any]]) -> str:
+    hardware = any(where_deployed(m) == "robots" for m in deploys)
+    return ("Real robots (cumulative distance, lower is better)" if hardware else
+            "Deployed policies (cumulative distance, lower is better): nothing here ran on hardware")
 
 
 def real_rows(deploys: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
@@ -330,17 +346,17 @@ def real_table(deploys: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]
     """The real-robot table: cumulative distance (lower is better) of every deployed policy, then for each
     (task, robots, algo) whether the S- policy's is lower than the baseline's."""
     runs = _deploy_runs(deploys)
-    dist = group(runs, ("task", "n_agents", "policy", "algo", "variant"), "cumulative_distance")
+    dist = group(runs, ("task", "n_agents", "where", "policy", "algo", "variant"), "cumulative_distance")
     lines = []
-    for t, n, pol, a, v in _sorted_keys(dist):
+    for t, n, where, pol, a, v in _sorted_keys(dist):
         known = a in ALGOS
         p = paper_value(paper, t, n, None, a, v, "cumulative_distance") if known else None
-        lines.append([t, n, pol, method_label(a, v) if known else str(pol),
-                      fmt_stat(Stat.of(dist[t, n, pol, a, v])), fmt_paper(p)])
+        lines.append([t, n, where, pol, method_label(a, v) if known else str(pol),
+                      fmt_stat(Stat.of(dist[t, n, where, pol, a, v])), fmt_paper(p)])
     if not lines:
         return "No deploy runs.\n"
-    text = markdown_table(["task", "robots", "policy", "method", "cumulative distance (ours)",
-                           "cumulative distance (paper)"], lines)
+    text = markdown_table(["task", "robots", "backend", "policy", "method", "cumulative distance (ours, m·s)",
+                           "cumulative distance (paper, real robots)"], lines)
     pairs = [r.cells() for r in real_rows(deploys, paper, fam)]
     if pairs:
         text += "\n" + markdown_table(["task", "robots", "algo", "baseline (ours)", "baseline (paper)", "S- (ours)",
@@ -454,7 +470,7 @@ def report_markdown(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping
         ablation_table(runs, paper, fam),
         "\n## Number of agents\n",
         agents_table(runs, paper, fam),
-        "\n## Real robots (cumulative distance, lower is better)\n",
+        f"\n## {real_title(deploys)}\n",
         real_table(deploys, paper, fam),
         "\n## Every cell\n",
         cells_table(runs, paper),

@@ -192,7 +192,7 @@ def bench_train(
                     threads=threads or None)
 
 
-# --- later stages register below (one command each) --------------------------------------------
+# --- the learning stages ---------------------------------------------------------------------------
 
 
 @app.command("train-expert")

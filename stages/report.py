@@ -7,6 +7,7 @@ OUT/report.json (the comparisons as data), all at once: the folder is replaced w
 from __future__ import annotations
 
 import json
+import os
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,26 @@ def paper_text(cfg: ReportConfig) -> str:
     return resources.files("sgf_cli").joinpath("resources/paper_results.csv").read_text()
 
 
+def watch_page(inputs: list[Path], out: Path) -> str:
+    """What to watch: every run folder's clip (evaluate's clip.gif) and learning curve under the inputs, linked
+    relative to the report's folder (not copied: a paper grid has hundreds)."""
+    found: dict[Path, dict[str, Path]] = {}
+    for root in inputs:
+        if not root.is_dir():
+            continue
+        for p in sorted(root.rglob("clip.gif")):
+            found.setdefault(p.parent.parent, {})["clip"] = p
+        for p in sorted(root.rglob("learning_curve.png")):
+            found.setdefault(p.parent.parent, {})["curve"] = p
+    if not found:
+        return "# What was learned\n\nNo clips or learning curves under the inputs.\n"
+    link = lambda p, text: f"[{text}]({os.path.relpath(p.resolve(), out.resolve())})"  # noqa: E731
+    rows = [f"| {run.name} | {link(f['clip'], 'clip') if 'clip' in f else '—'} | "
+            f"{link(f['curve'], 'curve') if 'curve' in f else '—'} |" for run, f in sorted(found.items())]
+    return "\n".join(["# What was learned", "", "Each run's evaluation clip (the learned policy beside the expert) "
+                      "and its learning curve.", "", "| run | clip | learning curve |", "|---|---|---|", *rows, ""])
+
+
 def default_inputs() -> list[Path]:
     """Where the grid, the paper's grid and deploy runs land, those that exist (the grid if none does)."""
     from stages.cell import GRID_ROOT, PAPER_ROOT
@@ -85,6 +106,7 @@ def _run(cfg: ReportConfig, inputs: list[Path], out: Path, force: bool) -> dict[
         (tmp / "agents.md").write_text(rep.agents_table(runs, paper, fam))
         (tmp / "real.md").write_text(rep.real_table(deploys, paper, fam))
         (tmp / "cells.md").write_text(rep.cells_table(runs, paper))
+        (tmp / "watch.md").write_text(watch_page(inputs, out))
         fig.savefig(tmp / "main_figure.png", dpi=120)
         _close(fig)
         summary = {"runs": len(runs), "deploys": len(deploys), "comparisons": rows}

@@ -223,3 +223,17 @@ def test_the_deploy_table_says_what_ran_where():
     assert real_title([sim, robots]).startswith("Real robots")
     table = real_table([sim, standin], [])
     assert "| backend |" in table and "simulated fleet" in table and "loopback bridge" in table
+
+
+def test_the_watch_page_links_clips_and_curves(tmp_path):
+    from stages.report import watch_page
+
+    cell = tmp_path / "grid" / "cells" / "rendezvous-n5-m100-ma-airl-sad-s0"
+    (cell / "eval").mkdir(parents=True)
+    (cell / "model").mkdir()
+    (cell / "eval" / "clip.gif").write_bytes(b"GIF89a")
+    (cell / "model" / "learning_curve.png").write_bytes(b"\x89PNG")
+    page = watch_page([tmp_path / "grid"], tmp_path / "report")
+    run = "rendezvous-n5-m100-ma-airl-sad-s0"
+    assert f"| {run} | [clip](../grid/cells/{run}/eval/clip.gif)" in page and "model/learning_curve.png)" in page
+    assert "No clips" in watch_page([tmp_path / "nothing"], tmp_path / "report")

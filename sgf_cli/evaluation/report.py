@@ -474,6 +474,7 @@ def report_markdown(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping
         real_table(deploys, paper, fam),
         "\n## Every cell\n",
         cells_table(runs, paper),
+        "\nTo watch what was learned: [watch.md](watch.md) links every run's clip and learning curve.\n",
     ]
     return "\n".join(parts)
 

@@ -1,12 +1,11 @@
 """The adversarial loop's cost per round, phase by phase (`sgf bench train`).
 
-A round is `AdversarialTrainer.train_round`'s five calls, replicated here so each can be timed:
-collect (the MAPPO rollout), the discriminator steps, the discriminator's reward of the rollout,
-the MAPPO update. The clock is this process's CPU time (`time.process_time`): on a shared machine
-wall time measures the neighbours as much as the code. The expert demonstrations are made in memory
-(the task's scripted law, optionally under the SGDA group), so no files are needed; their content
-does not change a round's cost, only their count does (through nothing but memory: minibatches are
-drawn by index).
+A round is `AdversarialTrainer.train_round` with a clock, which times its phases: collect (the MAPPO
+rollout), the discriminator steps, the discriminator's reward of the rollout, the MAPPO update. The
+clock is this process's CPU time (`time.process_time`): on a shared machine wall time measures the
+neighbours as much as the code. The expert demonstrations are made in memory (the task's scripted law,
+optionally under the SGDA group), so no files are needed; their content does not change a round's cost,
+only their count does (through nothing but memory: minibatches are drawn by index).
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ from sgf_cli.data import augment, augmented_meta, collect
 from sgf_cli.envs import Task
 from sgf_cli.evaluation.rollout import scripted_policy
 from sgf_cli.irl.batch import TransitionBatch
-from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer, rollout_transitions
+from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.symmetry import DihedralGroup
 
@@ -93,22 +92,11 @@ def expert_batch(task: Task, n_demos: int, unit: str = "transitions", group: Dih
 
 
 def timed_round(trainer: AdversarialTrainer) -> RoundCost:
-    """One round of `trainer`, as `train_round` runs it (same calls, same order, same random streams),
-    with the CPU time of each phase. History and stats are left out: they cost nothing to speak of."""
+    """One `train_round` of `trainer`, with the CPU time of each phase and of the whole."""
     t0 = CLOCK()
-    rollout = trainer.mappo.collect()
-    t1 = CLOCK()
-    generated = rollout_transitions(rollout)
-    trainer.train_discriminator(generated)
-    t2 = CLOCK()
-    r = trainer.rewards(generated, rollout.reward.shape)
-    if not bool(torch.isfinite(r).all()):
-        raise FloatingPointError(f"discriminator reward is not finite at round {trainer.round + 1}")
-    t3 = CLOCK()
-    trainer.mappo.update(rollout, r)
-    trainer.mappo.iteration += 1
-    t4 = CLOCK()
-    return RoundCost(collect=t1 - t0, disc=t2 - t1, reward=t3 - t2, update=t4 - t3, total=CLOCK() - t0)
+    stats = trainer.train_round(clock=CLOCK)
+    total = CLOCK() - t0
+    return RoundCost(**{p: stats[f"{p}_s"] for p in PHASES}, total=total)
 
 
 def bench_train(task: Task, expert: TransitionBatch, mappo: MappoConfig, adv: AdversarialConfig, iterations: int,

@@ -10,6 +10,7 @@ never used to train.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -99,15 +100,23 @@ class AdversarialTrainer:
         """Rounds trained: one MAPPO update each, so the generator's iteration count."""
         return self.mappo.iteration
 
-    def train_round(self) -> dict[str, float]:
+    def train_round(self, clock: Callable[[], float] | None = None) -> dict[str, float]:
+        """One round; with a `clock` (e.g. time.process_time) the stats also hold each phase's time (`sgf bench
+        train` reads them)."""
+        tick = clock or (lambda: 0.0)
+        t0 = tick()
         rollout = self.mappo.collect()
+        t1 = tick()
         generated = rollout_transitions(rollout)
         dstats = self.train_discriminator(generated)
+        t2 = tick()
         r = self.rewards(generated, rollout.reward.shape)
         if not bool(torch.isfinite(r).all()):
             raise FloatingPointError(f"discriminator reward is not finite at round {self.round + 1}")
+        t3 = tick()
         gstats = self.mappo.update(rollout, r)
         self.mappo.iteration += 1
+        t4 = tick()
         if rollout.episode_returns.numel():  # episodes may span rollouts: keep the latest finished ones
             self._last_return = float(rollout.episode_returns.mean())
         ret = self._last_return
@@ -117,6 +126,8 @@ class AdversarialTrainer:
             "true_return": ret, "true_reward_mean": float(rollout.reward.mean()),
             **{f"gen_{k}": v for k, v in gstats.items() if k not in ("reward_mean",)},
         }
+        if clock is not None:
+            stats.update(collect_s=t1 - t0, disc_s=t2 - t1, reward_s=t3 - t2, update_s=t4 - t3)
         self.history.append(stats)
         return stats
 

@@ -129,8 +129,7 @@ def run_train(tasks: Sequence[str], agents: Sequence[int], rounds: int = 3, warm
     from sgf_cli.config import AugmentConfig, TaskConfig, TrainConfig, load, make_task
     from sgf_cli.envs import TaskParamError
     from sgf_cli.symmetry import parse_group
-    from stages.train import _check as check_train
-    from stages.train import _configs, variant_of
+    from stages.train import settings, variant_of
 
     _check(tasks, agents, [1], 1.0, threads, "cpu")
     if rounds < 1:
@@ -138,8 +137,8 @@ def run_train(tasks: Sequence[str], agents: Sequence[int], rounds: int = 3, warm
     if warmup < 0:
         raise SgfError(f"warmup: must not be negative, got {warmup}")
     cfg = load(TrainConfig, "train", params_file, sets)
-    check_train(cfg)
-    mappo, adv = _configs(cfg)
+    s = settings(cfg)
+    mappo, adv = s.mappo, s.adv
     aug = load(AugmentConfig, "augment", params_file, sets)
     try:
         group = parse_group(aug.group) if cfg.sgda else None

@@ -11,7 +11,6 @@ so `sgf evaluate --model DIR` scores it like any run; metrics.json and learning_
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -20,41 +19,39 @@ import typer
 from tqdm import tqdm
 
 from sgf_cli import __version__
-from sgf_cli.config import TrainConfig, torch_device
+from sgf_cli.config import TrainConfig
 from sgf_cli.data import file_sha256
 from sgf_cli.envs import TaskParamError, get_task, task_from_params
 from sgf_cli.errors import SgfError
-from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_from_payload, disc_payload
+from sgf_cli.irl.discriminator import disc_from_payload, disc_payload, spec_from_payload
 from sgf_cli.irl.retrain import retrainer, transfers_to
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from stages.evaluate import read_train_info
 from stages.io import atomic_dir, claim, write_json
-from stages.tracking import plot_curves
-from stages.train import _check, _configs, plateau
+from stages.tracking import final_return, plot_curves
+from stages.train import Settings, settings
 
 
 def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | None = None,
         force: bool = False) -> dict:
     """reward: a `sgf train` run folder (its disc.pt and train.json). n_agents: score another N than the
     reward was trained at. force: replace an --out folder sgf did not write."""
-    _check(cfg)
-    plateau(cfg)
-    mappo, _ = _configs(cfg)
+    s = settings(cfg)
     reward = Path(reward)
     info = read_train_info(reward)
     payload = read_torch_file(reward / "disc.pt", "reward")
-    if not isinstance(payload, dict) or not isinstance(payload.get("task"), dict):
-        raise SgfError(f"reward: {reward / 'disc.pt'} is not an sgf discriminator file")
-    source = task_from_params(payload["task"])
+    try:
+        spec = spec_from_payload(payload)
+        source = task_from_params(payload["task"])
+    except (ValueError, KeyError, TypeError):
+        raise SgfError(f"reward: {reward / 'disc.pt'} is not an sgf discriminator file") from None
     target = source
     if n_agents is not None and n_agents != source.n_agents:
         try:
             target = get_task(source.name, **{**source.params(), "n_agents": n_agents})
         except TaskParamError as e:
             raise SgfError(f"n_agents: {e}") from None
-    spec = dict(payload.get("spec") or {})
-    spec["hidden"] = tuple(spec.get("hidden", ()))
-    why = transfers_to(source, DiscriminatorSpec(**spec), target)
+    why = transfers_to(source, spec, target)
     if why is not None:
         raise SgfError(f"retrain: the reward in {reward} cannot score {target.name} N = {target.n_agents}: {why}")
     try:
@@ -62,24 +59,23 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
     except (ValueError, RuntimeError, KeyError, TypeError) as e:
         raise SgfError(f"reward: {reward / 'disc.pt'} does not load ({str(e).splitlines()[0]})") from None
     with claim(Path(out), (reward,), force=force):
-        return _run(cfg, mappo, disc, target, reward, info, Path(out), force)
+        return _run(cfg, s, disc, target, reward, info, Path(out), force)
 
 
-def _run(cfg: TrainConfig, mappo, disc, task, reward: Path, info: dict, out: Path, force: bool) -> dict:
-    trainer, reward_fn = retrainer(task, disc, mappo, cfg.seed, torch_device("train.device", cfg.device))
-    stop = plateau(cfg)  # the adversarial run's rule, on this run's own true return
-    t0 = time.perf_counter()
+def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, info: dict, out: Path, force: bool) -> dict:
+    trainer, reward_fn = retrainer(task, disc, s.mappo, cfg.seed, s.device)
+    t0 = time.perf_counter()  # the adversarial run's plateau rule, on this run's own true return
     with tqdm(total=cfg.iterations, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
-        while trainer.iteration < cfg.iterations and not stop.reached([h["episode_return"] for h in trainer.history]):
+        while (trainer.iteration < cfg.iterations
+               and not s.stop.reached([h["episode_return"] for h in trainer.history])):
             stats = trainer.train_iteration(reward_fn)
             bar.update(1)
             bar.set_postfix(ret=f"{stats['episode_return']:.1f}")
     seconds = time.perf_counter() - t0
     hist = trainer.history
-    tail = [h["episode_return"] for h in hist[-10:] if math.isfinite(h["episode_return"])]
     identity = {k: info.get(k) for k in ("algo", "variant", "demos", "demo_unit")}
     summary = {"task": task.name, "n_agents": task.n_agents, **identity, "seed": cfg.seed, "rounds": trainer.iteration,
-               "seconds": seconds, "final_true_return": sum(tail) / len(tail) if tail else math.nan,
+               "seconds": seconds, "final_true_return": final_return(hist, "episode_return"),
                "reward_from": str(reward), "reward_n_agents": disc_trained_n(info)}
     meta = {"sgf_version": __version__, "stage": "retrain", "retrained_from": str(reward),
             "reward_sha256": file_sha256(reward / "disc.pt")}

@@ -55,6 +55,12 @@ class Tracker:
         self.live.end()
 
 
+def final_return(history: Sequence[dict[str, float]], key: str, last: int = 10) -> float:
+    """The mean of `key` over the last rounds that have one (NaN while no episode had ended): a run's summary."""
+    tail = [h[key] for h in history[-last:] if math.isfinite(h.get(key, math.nan))]
+    return sum(tail) / len(tail) if tail else math.nan
+
+
 def plot_curves(history: Sequence[dict[str, float]], path: Path, title: str,
                 panels: Sequence[tuple[str, str]]) -> None:
     """One panel per (metric, label) against the iteration, written atomically."""

@@ -13,7 +13,7 @@ import json
 import math
 import shutil
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ from sgf_cli.marl.bc import BcConfig, behaviour_clone
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.marl.policy import GaussianActor, read_torch_file, save_policy, write_torch_file
 from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_json
-from stages.tracking import Tracker, plot_curves
+from stages.tracking import Tracker, final_return, plot_curves
 
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
 RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol", "device"}
@@ -83,6 +83,27 @@ def plateau(cfg: TrainConfig) -> Plateau:
         raise SgfError(f"train.{e}") from None
 
 
+@dataclass(frozen=True)
+class Settings:
+    """A train section checked once, as the library's configs: train, retrain and bench read it."""
+
+    mappo: MappoConfig
+    adv: AdversarialConfig | None  # None: bc, which has no discriminator
+    bc: BcConfig | None  # bc, or the BC warm start
+    stop: Plateau
+    device: Any  # torch.device
+
+
+def settings(cfg: TrainConfig) -> Settings:
+    """Every check of the train section, one-line errors naming the key, before any work."""
+    _check(cfg)
+    stop = plateau(cfg)
+    device = torch_device("train.device", cfg.device)
+    bc = _bc(cfg) if cfg.algo == "bc" or cfg.bc_warm_start else None
+    mappo, adv = _configs(cfg)
+    return Settings(mappo, adv, bc, stop, device)
+
+
 def _configs(cfg: TrainConfig) -> tuple[MappoConfig, AdversarialConfig | None]:
     """The library's configs of a run (bc has no discriminator); their own range checks become one-line
     errors naming the key."""
@@ -107,18 +128,13 @@ def run(task_cfg: TaskConfig | None, cfg: TrainConfig, demos: str | Path, out: s
         force: bool = False) -> dict:
     """task_cfg: the task the demos must be of (None: the one their metadata names). force: replace an --out
     folder sgf did not write."""
-    _check(cfg)
-    plateau(cfg)
-    torch_device("train.device", cfg.device)
-    if cfg.algo == "bc" or cfg.bc_warm_start:
-        _bc(cfg)
-    mappo, adv = _configs(cfg)
+    s = settings(cfg)
     demos, out = Path(demos), Path(out)
     task = make_task(task_cfg) if task_cfg is not None else read_meta(demos).make_task()  # the file says what it is
     with claim(out, (demos,), force=force):
-        if adv is None:
-            return _clone(task, cfg, mappo, demos, out, force)
-        return _train(task, cfg, mappo, adv, demos, out, resume, force)
+        if s.adv is None:
+            return _clone(task, cfg, s, demos, out, force)
+        return _train(task, cfg, s, demos, out, resume, force)
 
 
 def _bc(cfg: TrainConfig) -> BcConfig:
@@ -128,14 +144,13 @@ def _bc(cfg: TrainConfig) -> BcConfig:
         raise SgfError(f"train.{e}") from None
 
 
-def _clone(task, cfg: TrainConfig, mappo: MappoConfig, demos: Path, out: Path, force: bool) -> dict:
+def _clone(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, force: bool) -> dict:
     """Behaviour cloning: the policy file a run folder holds, no discriminator (it learns no reward)."""
-    bc = _bc(cfg)
     expert, demos_info = expert_batch(task, demos, cfg)
     gen = torch.Generator().manual_seed(cfg.seed)
-    actor = GaussianActor(task.obs_dim, task.act_dim, mappo.hidden, mappo.log_std_init, gen)
+    actor = GaussianActor(task.obs_dim, task.act_dim, s.mappo.hidden, s.mappo.log_std_init, gen)
     t0 = time.perf_counter()
-    fit = behaviour_clone(actor, expert.obs, expert.action, bc, gen)
+    fit = behaviour_clone(actor, expert.obs, expert.action, s.bc, gen)
     identity = _identity(task, cfg)
     summary = {**identity, "rounds": 0, "rounds_used": 0, "stopped_by": "budget", "seconds": time.perf_counter() - t0,
                **fit}
@@ -162,13 +177,12 @@ def _write_info(folder: Path, task, cfg: TrainConfig, identity: dict, demos_info
         "sgf_version": __version__}, indent=2, default=str) + "\n")
 
 
-def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, demos: Path, out: Path,
-           resume: bool, force: bool) -> dict:
+def _train(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, resume: bool, force: bool) -> dict:
     expert, demos_info = expert_batch(task, demos, cfg)
     work = partial_dir(out)
     identity = _identity(task, cfg)
-    trainer = AdversarialTrainer(task, expert, mappo, adv, seed=cfg.seed, device=torch_device("train.device",
-                                                                                               cfg.device))
+    assert s.adv is not None
+    trainer = AdversarialTrainer(task, expert, s.mappo, s.adv, seed=cfg.seed, device=s.device)
     ckpt = work / "checkpoint.pt"
     if resume:
         if not ckpt.is_file() and (out / "checkpoint.pt").is_file():  # a finished run, asked for more rounds
@@ -183,8 +197,8 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
         trainer.load_state_dict(state["trainer"])
     else:
         shutil.rmtree(work, ignore_errors=True)
-        if cfg.bc_warm_start:  # its own stream: the generator's and the discriminator's are untouched
-            behaviour_clone(trainer.mappo.actor, expert.obs, expert.action, _bc(cfg),
+        if s.bc is not None:  # the warm start, on its own stream: the generator's and discriminator's are untouched
+            behaviour_clone(trainer.mappo.actor, expert.obs, expert.action, s.bc,
                             torch.Generator().manual_seed(cfg.seed + 31))
     work.mkdir(parents=True, exist_ok=True)
     tracker = Tracker.from_history(work / "dvclive", trainer.history)
@@ -192,10 +206,9 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
     steps_done = 0
     bar = tqdm(total=cfg.iterations, initial=trainer.round, desc=f"train {cfg.algo} {variant_of(cfg)}",
                unit="round", leave=False)
-    stop = plateau(cfg)
-    converged = lambda: stop.reached([h["true_return"] for h in trainer.history])  # noqa: E731
+    converged = s.stop.reached([h["true_return"] for h in trainer.history])  # a resumed run may be there already
     try:
-        while trainer.round < cfg.iterations and not converged():
+        while trainer.round < cfg.iterations and not converged:
             try:
                 stats = trainer.train_round()
             except FloatingPointError as e:
@@ -206,7 +219,8 @@ def _train(task, cfg: TrainConfig, mappo: MappoConfig, adv: AdversarialConfig, d
             bar.update(1)
             bar.set_postfix(ret=f"{stats['true_return']:.1f}", acc_e=f"{stats['disc_acc_expert']:.2f}",
                             acc_g=f"{stats['disc_acc_generated']:.2f}")
-            if trainer.round % cfg.checkpoint_every == 0 or trainer.round == cfg.iterations or converged():
+            converged = s.stop.reached([h["true_return"] for h in trainer.history])
+            if trainer.round % cfg.checkpoint_every == 0 or trainer.round == cfg.iterations or converged:
                 with atomic_file(ckpt) as tmp:
                     write_torch_file({"identity": identity, "config": asdict(cfg),
                                       "demos_sha256": demos_info["sha256"], "trainer": trainer.state_dict()}, tmp)
@@ -237,10 +251,9 @@ def _check_resumable(state: dict, cfg: TrainConfig, demos_info: dict, ckpt: Path
 def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out: Path, identity: dict,
             demos_info: dict, seconds: float, force: bool) -> dict:
     hist = trainer.history
-    tail = [h["true_return"] for h in hist[-10:] if math.isfinite(h["true_return"])]
     summary = {**identity, "rounds": trainer.round, "seconds": seconds, "rounds_used": trainer.round,
                "stopped_by": "plateau" if trainer.round < cfg.iterations else "budget",
-               "final_true_return": sum(tail) / len(tail) if tail else math.nan,
+               "final_true_return": final_return(hist, "true_return"),
                "agent_steps_per_s": hist[-1]["agent_steps_per_s"] if hist and "agent_steps_per_s" in hist[-1]
                else math.nan, "disc_acc_expert": hist[-1]["disc_acc_expert"] if hist else math.nan,
                "disc_acc_generated": hist[-1]["disc_acc_generated"] if hist else math.nan}

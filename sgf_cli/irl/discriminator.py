@@ -152,11 +152,16 @@ def disc_payload(disc: Discriminator) -> dict:
             "state_dict": {k: v.detach().cpu().clone() for k, v in disc.state_dict().items()}}
 
 
-def disc_from_payload(payload: dict, task: Task) -> Discriminator:
+def spec_from_payload(payload: dict) -> DiscriminatorSpec:
+    """The spec a disc.pt holds (lists back to tuples)."""
     if not isinstance(payload, dict) or payload.get("format") != DISC_FORMAT:
         raise ValueError(f"format: expected {DISC_FORMAT!r}")
     spec = dict(payload["spec"])
     spec["hidden"] = tuple(spec["hidden"])
-    disc = make_discriminator(task, DiscriminatorSpec(**spec))
+    return DiscriminatorSpec(**spec)
+
+
+def disc_from_payload(payload: dict, task: Task) -> Discriminator:
+    disc = make_discriminator(task, spec_from_payload(payload))
     disc.load_state_dict(payload["state_dict"])
     return disc.eval()

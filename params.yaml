@@ -96,6 +96,8 @@ train:
   bc_warm_start: false                # ma-gail/ma-airl: start the generator from BC on the run's own demos (every
                                       # method alike, with these bc_ keys); false: a random start, as the paper
   device: cpu                         # cpu | cuda | cuda:K (as train_expert.device)
+  retrain_reward: g                   # sgf retrain's frozen reward: g (AIRL's disentangled reward; GAIL: its logit)
+                                      # | shaped (AIRL's f = g + gamma h(s') - h(s), what its generator trained on)
   checkpoint_every: 10
   seed: 0
 

@@ -343,6 +343,9 @@ def retrain(
                                                  "observation with one shared network only).")] = None,
     iterations: Annotated[int | None, typer.Option(help="MAPPO rounds (train.iterations).")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed (train.seed).")] = None,
+    reward_form: Annotated[str | None, typer.Option(help="g: AIRL's disentangled reward (GAIL: its logit) | "
+                                                    "shaped: AIRL's f = g + gamma h(s') - h(s) "
+                                                    "(train.retrain_reward).")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
@@ -353,7 +356,8 @@ def retrain(
     from sgf_cli.config import TrainConfig, load
     from stages import retrain as stage
 
-    cfg = load(TrainConfig, "train", _params(params), set_, iterations=iterations, seed=seed)
+    cfg = load(TrainConfig, "train", _params(params), set_, iterations=iterations, seed=seed,
+               retrain_reward=reward_form)
     stage.run(cfg, reward, out, n_agents=n_agents, force=force)
 
 

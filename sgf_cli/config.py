@@ -114,6 +114,9 @@ class TrainConfig:
     # observation statistics then kept; off: the random start the paper uses.
     bc_warm_start: bool = field(default=False, metadata={"hash_absent": False})
     device: str = field(default="cpu", metadata={"hash_absent": "cpu"})  # where the worlds and networks live
+    # sgf retrain: which frozen reward the fresh policy trains on: g (AIRL's disentangled reward; GAIL's logit)
+    # or shaped (AIRL's f = g + gamma h(s') - h(s), the potential-shaped reward the generator was trained on).
+    retrain_reward: str = field(default="g", metadata={"hash_absent": "g"})
     checkpoint_every: int = 10
     seed: int = 0
 

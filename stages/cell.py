@@ -373,6 +373,8 @@ def run_cell(job: CellJob) -> dict[str, Any]:
             raise SgfError(f"cell {cell.id}: the evaluation reports {k}={metrics[k]!r}, the cell is {v!r}")
     metrics.update(cell.identity())
     metrics.update(rounds_used=trained["rounds_used"], stopped_by=trained["stopped_by"])
+    if "curve" in trained:
+        metrics["curve"] = trained["curve"]  # the true return per round
     metrics["cell"] = {"id": cell.id, "root": cell.root, "config_hash": job.hash, "team_hash": job.team_hash,
                        "train_s": round(t1 - t0, 2), "evaluate_s": round(t2 - t1, 2), "sgf_version": __version__}
     write_json(cell.metrics, metrics)
@@ -389,7 +391,8 @@ def _retrain(job: CellJob) -> dict[str, Any]:
     t1 = time.perf_counter()
     m = evaluate.run(job.task, job.evaluate, cell.retrained, cell.retrained_eval)
     return {"normalized_score": m["normalized_score"], "return_mean": m["return_mean"],
-            "return_std": m["return_std"], "rounds": trained["rounds"], "train_s": round(t1 - t0, 2),
+            "return_std": m["return_std"], "rounds": trained["rounds"], "reward": trained["reward"],
+            "curve": trained["curve"], "train_s": round(t1 - t0, 2),
             "evaluate_s": round(time.perf_counter() - t1, 2)}
 
 

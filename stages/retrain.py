@@ -28,7 +28,7 @@ from sgf_cli.irl.retrain import retrainer, transfers_to
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from stages.evaluate import read_train_info
 from stages.io import atomic_dir, claim, write_json
-from stages.tracking import final_return, plot_curves
+from stages.tracking import curve, final_return, plot_curves
 from stages.train import Settings, settings
 
 
@@ -63,7 +63,7 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
 
 
 def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, info: dict, out: Path, force: bool) -> dict:
-    trainer, reward_fn = retrainer(task, disc, s.mappo, cfg.seed, s.device)
+    trainer, reward_fn = retrainer(task, disc, s.mappo, cfg.seed, s.device, cfg.retrain_reward == "shaped")
     t0 = time.perf_counter()  # the adversarial run's plateau rule, on this run's own true return
     with tqdm(total=cfg.iterations, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
         while (trainer.iteration < cfg.iterations
@@ -75,8 +75,9 @@ def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, info: dict, ou
     hist = trainer.history
     identity = {k: info.get(k) for k in ("algo", "variant", "demos", "demo_unit")}
     summary = {"task": task.name, "n_agents": task.n_agents, **identity, "seed": cfg.seed, "rounds": trainer.iteration,
-               "seconds": seconds, "final_true_return": final_return(hist, "episode_return"),
-               "reward_from": str(reward), "reward_n_agents": disc_trained_n(info)}
+               "seconds": seconds, "reward": cfg.retrain_reward,
+               "final_true_return": final_return(hist, "episode_return"), "reward_from": str(reward),
+               "reward_n_agents": disc_trained_n(info)}
     meta = {"sgf_version": __version__, "stage": "retrain", "retrained_from": str(reward),
             "reward_sha256": file_sha256(reward / "disc.pt")}
     with atomic_dir(out, force=force) as tmp:
@@ -94,7 +95,7 @@ def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, info: dict, ou
                             ("reward_mean", "learned reward per step")))
     typer.echo(f"wrote {out}: {trainer.iteration} rounds on the frozen reward of {reward} in {seconds:.0f} s, "
                f"true return (last rounds) {summary['final_true_return']:.2f}")
-    return summary
+    return {**summary, "curve": curve(hist, "episode_return")}
 
 
 def disc_trained_n(info: dict) -> int | None:

@@ -61,6 +61,12 @@ def final_return(history: Sequence[dict[str, float]], key: str, last: int = 10) 
     return sum(tail) / len(tail) if tail else math.nan
 
 
+def curve(history: Sequence[dict[str, float]], key: str) -> list[float | None]:
+    """`key` per round, rounded for a JSON file (None where no episode had ended): what a study commits of a
+    run's learning curve, so a stopping rule can be chosen afterwards on curves already paid for."""
+    return [round(h[key], 3) if math.isfinite(h.get(key, math.nan)) else None for h in history]
+
+
 def plot_curves(history: Sequence[dict[str, float]], path: Path, title: str,
                 panels: Sequence[tuple[str, str]]) -> None:
     """One panel per (metric, label) against the iteration, written atomically."""

@@ -33,7 +33,7 @@ from sgf_cli.marl.bc import BcConfig, behaviour_clone
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.marl.policy import GaussianActor, read_torch_file, save_policy, write_torch_file
 from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_json
-from stages.tracking import Tracker, final_return, plot_curves
+from stages.tracking import Tracker, curve, final_return, plot_curves
 
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
 RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol", "device"}
@@ -57,6 +57,8 @@ def _check(cfg: TrainConfig) -> None:
         raise SgfError(f"train.disc_input: expected obs or state, got {cfg.disc_input!r}")
     if cfg.gail_reward not in ("logit", "neg_log"):
         raise SgfError(f"train.gail_reward: expected logit or neg_log, got {cfg.gail_reward!r}")
+    if cfg.retrain_reward not in ("g", "shaped"):
+        raise SgfError(f"train.retrain_reward: expected g or shaped, got {cfg.retrain_reward!r}")
 
 
 def expert_batch(task, demos_path: Path, cfg: TrainConfig) -> tuple[TransitionBatch, dict[str, Any]]:
@@ -269,4 +271,4 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
     replace_dir(work, out, force=force)
     typer.echo(f"wrote {out}: {summary['rounds']} rounds in {summary['seconds']:.0f} s, true return (last rounds) "
                f"{summary['final_true_return']:.2f}, {summary['agent_steps_per_s']:.0f} agent-steps/s")
-    return summary
+    return {**summary, "curve": curve(hist, "true_return")}

@@ -58,6 +58,10 @@ def test_the_reward_it_trains_on_is_the_learned_one(models):
     got = learned_reward(disc)(rollout)
     want = disc.recovered_reward(rollout_transitions(rollout)).reshape(rollout.reward.shape)
     assert torch.allclose(got, want) and not torch.allclose(got, rollout.reward)
+    batch = rollout_transitions(rollout)  # shaped: AIRL's f = g + gamma h(s') - h(s), what its generator saw
+    shaped = learned_reward(disc, shaped=True)(rollout).reshape(-1, task.n_agents)
+    assert torch.allclose(shaped, disc.reward_g(batch) + disc.shaping(batch), atol=1e-6)
+    assert not torch.allclose(shaped, got.reshape(-1, task.n_agents))
     assert not any(p.requires_grad for p in disc.parameters())  # frozen: nothing can train it
 
 
@@ -102,3 +106,5 @@ def test_a_study_cell_at_the_confirmatory_m_is_retrained(tmp_path, monkeypatch):
     m30 = json.loads(Path("st/cells/rendezvous-n3-m30-ma-gail-sad-s0/metrics.json").read_text())
     assert set(m20["retrained"]) >= {"normalized_score", "return_mean", "rounds"} and m20["retrained"]["rounds"] == 2
     assert "retrained" not in m30
+    # each run's true return per round is committed with the metrics, so a stopping rule can be chosen later
+    assert len(m30["curve"]) == m30["rounds_used"] and len(m20["retrained"]["curve"]) == 2

@@ -59,8 +59,8 @@ class Discriminator(nn.Module):
     def policy_reward(self, batch: TransitionBatch, logp: torch.Tensor | None = None) -> torch.Tensor:
         return self.logits(batch, logp)
 
-    def recovered_reward(self, batch: TransitionBatch) -> torch.Tensor:
-        """The learned reward used for analysis (AIRL: g; GAIL: the logit)."""
+    def recovered_reward(self, batch: TransitionBatch, shaped: bool = False) -> torch.Tensor:
+        """The learned reward used for analysis (AIRL: g, or with shaped its f = g + shaping; GAIL: the logit)."""
         return self.logits(batch, None)
 
     def loss(
@@ -129,8 +129,8 @@ class AirlDiscriminator(Discriminator):
         f = self.reward_g(batch) + self.shaping(batch)
         return f if logp is None else f - logp
 
-    def recovered_reward(self, batch: TransitionBatch) -> torch.Tensor:
-        return self.reward_g(batch)
+    def recovered_reward(self, batch: TransitionBatch, shaped: bool = False) -> torch.Tensor:
+        return self.logits(batch, None) if shaped else self.reward_g(batch)
 
 
 def make_discriminator(task: Task, spec: DiscriminatorSpec) -> Discriminator:

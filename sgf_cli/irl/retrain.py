@@ -16,15 +16,16 @@ from sgf_cli.irl.trainer import rollout_transitions
 from sgf_cli.marl.mappo import Mappo, MappoConfig, RewardFn, Rollout
 
 
-def learned_reward(disc: Discriminator) -> RewardFn:
-    """The frozen reward of every step of a rollout, [T, B, N]."""
+def learned_reward(disc: Discriminator, shaped: bool = False) -> RewardFn:
+    """The frozen reward of every step of a rollout, [T, B, N]. shaped: AIRL's f = g + gamma h(s') - h(s), the
+    same optimal policy as g in theory (potential shaping), but h's gradient toward the demos is dense."""
     disc = disc.eval()
     for p in disc.parameters():
         p.requires_grad_(False)
 
     def reward(rollout: Rollout) -> torch.Tensor:
         with torch.no_grad():
-            return disc.recovered_reward(rollout_transitions(rollout)).reshape(rollout.reward.shape)
+            return disc.recovered_reward(rollout_transitions(rollout), shaped).reshape(rollout.reward.shape)
 
     return reward
 
@@ -47,6 +48,6 @@ def transfers_to(source: Task, spec: DiscriminatorSpec, target: Task) -> str | N
 
 
 def retrainer(task: Task, disc: Discriminator, cfg: MappoConfig, seed: int,
-              device: str | torch.device = "cpu") -> tuple[Mappo, RewardFn]:
+              device: str | torch.device = "cpu", shaped: bool = False) -> tuple[Mappo, RewardFn]:
     """A fresh generator and the frozen reward it trains on: `trainer.train_iteration(reward)` per round."""
-    return Mappo(task, cfg, seed, device), learned_reward(disc.to(device))
+    return Mappo(task, cfg, seed, device), learned_reward(disc.to(device), shaped)

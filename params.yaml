@@ -185,7 +185,10 @@ study:
     vicsek: 30                        # (vicsek's pilot gaps: -0.14, +0.19, +0.07, -0.07, +0.13 at M = 10 ... 1000)
   retrain: [rendezvous, vicsek]       # tasks whose cells at the confirmatory M also train a fresh policy on the
                                       # frozen learned reward (sgf retrain) and score it
-  sets: [train_expert.expert=scripted]  # the PD law is the rendezvous expert (MAPPO's equals it: -25.71 vs -25.70)
+  sets:                               # per task, overrides for its teams and cells (part of their hash)
+    rendezvous: [train_expert.expert=scripted]  # the PD law is the expert (MAPPO's equals it: -25.71 vs -25.70)
+    vicsek: [train_expert.expert=scripted]      # its rule (as auto), named as the cells made before were
+                                      # (pursuit: none, so its expert is trained by MAPPO)
 
 # sgf report: the paper's tables and main figure from the grid's metrics.
 report:

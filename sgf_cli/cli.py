@@ -683,6 +683,11 @@ def study(
         help="Folders (searched for metrics.json) of the study's cells; default: study.root.")] = None,
     out: Annotated[Path, typer.Option(help="Folder for README.md, a page and a figure per task, "
                                       "study.json.")] = Path("docs/results/sample-efficiency"),
+    choose_plateau: Annotated[bool, typer.Option(
+        help="Write nothing; print how each plateau rule (train.plateau_window, plateau_tol) would have done on "
+             "the cells' learning curves (validation seeds, full budget) and the one to use.")] = False,
+    max_loss: Annotated[float, typer.Option(help="With --choose-plateau: the most normalised score a rule may "
+                                            "lose on any curve.")] = 0.02,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
@@ -695,6 +700,9 @@ def study(
     from stages import study as stage
 
     cfg = load(StudyConfig, "study", _params(params), set_)
+    if choose_plateau:
+        typer.echo(stage.plateau_rules(inputs or [Path(cfg.root)], max_loss))
+        return
     stage.run(cfg, inputs or [Path(cfg.root)], out, force=force)
 
 

@@ -256,7 +256,9 @@ class StudyConfig:
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
     confirm: dict[str, int] = field(default_factory=lambda: {"rendezvous": 300})  # chosen on pilots: params.yaml
     retrain: list[str] = field(default_factory=list)  # tasks whose cells at the confirmatory M also retrain
-    sets: list[str] = field(default_factory=lambda: ["train_expert.expert=scripted"])
+    # per task, overrides of the params for its teams and cells (e.g. the expert: pursuit's is trained)
+    sets: dict[str, list[str]] = field(default_factory=lambda: {t: ["train_expert.expert=scripted"]
+                                                                for t in ("rendezvous", "vicsek")})
 
     def __post_init__(self) -> None:
         _grid_lists("study", self)
@@ -273,7 +275,10 @@ class StudyConfig:
         extra = [t for t in self.retrain if t not in self.confirm]
         if extra:
             raise SgfError(f"study.retrain: {extra[0]!r} has no confirmatory M in study.confirm")
-        parse_sets(self.sets)
+        for task, sets in self.sets.items():
+            if not isinstance(sets, list):
+                raise SgfError(f"study.sets.{task}: expected a list of section.key=value, got {sets!r}")
+            parse_sets(sets)
 
 
 STUDY_DEMOS = {"rendezvous": (10, 30, 100, 300, 1000), "vicsek": (10, 30, 100, 300, 1000),

@@ -178,7 +178,7 @@ def study_cells(study: StudyConfig) -> list[Cell]:
     cells = []
     for t in study.tasks:
         cells += _product(study.root, [t], study.agents, study.demos[t], study.algos, study.variants, study.seeds,
-                          tuple(study.sets))
+                          tuple(study.sets.get(t, ())))
     return [replace(c, retrain=True) if c.task in study.retrain and c.demos == study.confirm.get(c.task) else c
             for c in cells]
 
@@ -186,7 +186,7 @@ def study_cells(study: StudyConfig) -> list[Cell]:
 def study_teams(study: StudyConfig) -> list[Team]:
     if not study.extent:
         return []
-    return [Team(study.root, t, n, tuple(study.sets)) for t in study.tasks for n in study.agents]
+    return [Team(study.root, t, n, tuple(study.sets.get(t, ()))) for t in study.tasks for n in study.agents]
 
 
 def grid_teams(grid: GridConfig, root: str = GRID_ROOT) -> list[Team]:

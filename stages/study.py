@@ -37,6 +37,37 @@ def cells(params_file: str | Path | None, sets: list[str] | None) -> list[Cell]:
     return study_cells(load(StudyConfig, "study", params_file, sets, extent=["full"]))
 
 
+PLATEAU_WINDOWS = (5, 10, 15, 20, 30)
+PLATEAU_TOLS = (0.0, 0.01, 0.02, 0.05, 0.1)
+
+
+def plateau_rules(inputs: list[Path], max_loss: float) -> str:
+    """Per task, how each plateau rule would have done on the learning curves of the cells under inputs (run
+    to their full budget, on validation seeds), and the one using the fewest rounds that lost at most
+    max_loss of normalised score on every curve: the choice made before the rule is used on test seeds."""
+    from sgf_cli.irl.plateau import Plateau, choose, evaluate_rules
+
+    runs = [m for m in find_metrics(inputs)[0] if m.get("curve") and m.get("stopped_by") == "budget"]
+    if not runs:
+        raise SgfError(f"study: no learning curves of full-budget cells under {', '.join(map(str, inputs))}")
+    rules = [Plateau(w, t) for w in PLATEAU_WINDOWS for t in PLATEAU_TOLS]
+    lines = []
+    for task in sorted({m["task"] for m in runs}):
+        mine = [m for m in runs if m["task"] == task]
+        curves = [(m["curve"], m["expert_return"] - m["random_return"]) for m in mine]
+        choices = evaluate_rules(curves, rules)
+        best = choose(choices, max_loss)
+        lines += [f"## {task}: {len(mine)} curves of {max(len(m['curve']) for m in mine)} rounds "
+                  f"({', '.join(sorted({m['cell']['id'] for m in mine}))})", "",
+                  "| plateau_window | plateau_tol | rounds used | worst loss of normalised score |",
+                  "|---|---|---|---|"]
+        lines += [f"| {c.rule.window} | {c.rule.tol:g} | {c.rounds_share:.0%} | {c.worst_loss:+.3f} |" for c in choices]
+        lines += ["", f"chosen (fewest rounds, worst loss <= {max_loss:g}): " + (
+            f"`--set train.plateau_window={best.rule.window} --set train.plateau_tol={best.rule.tol:g}` "
+            f"({best.rounds_share:.0%} of the rounds)" if best else "none"), ""]
+    return "\n".join(lines)
+
+
 def run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool = False) -> dict[str, Any]:
     """force: replace an --out folder sgf did not write."""
     with claim(out, tuple(inputs), force=force):

@@ -10,11 +10,12 @@ import pytest
 
 from sgf_cli.config import TrainConfig
 from sgf_cli.errors import SgfError
-from sgf_cli.irl.plateau import Plateau, moving_average
+from sgf_cli.irl.plateau import Plateau, choose, evaluate_rules, moving_average, stop_round
 
 
 def first_stop(rule: Plateau, curve: list[float]) -> int | None:
-    return next((t for t in range(1, len(curve) + 1) if rule.reached(curve[:t])), None)
+    t = stop_round(rule, curve)
+    return t if rule.reached(curve[:t]) else None
 
 
 def test_moving_average():
@@ -43,6 +44,21 @@ def test_a_flat_start_stops_once_two_windows_of_averages_exist():
 def test_nan_rounds_are_skipped():
     curve = [math.nan] * 5 + [1.0] * 40
     assert first_stop(Plateau(10, 0.05), curve) == 5 + 29
+
+
+def test_rules_are_judged_by_the_rounds_they_save_and_the_score_they_lose():
+    levels = [-100 + 2.0 * t for t in range(40)] + [-20.0] * 110  # plateaus at round 40 of 150
+    late = [-100.0] * 60 + [-100 + 1.0 * t for t in range(60)] + [-40.0] * 30  # a second rise after a flat start
+    curves = [(levels, 80.0), (late, 80.0)]
+    eager, patient, off = Plateau(5, 0.05), Plateau(30, 0.05), Plateau(0)
+    e, p, o = evaluate_rules(curves, [eager, patient, off])
+    assert o.rounds_share == 1.0 and o.worst_loss == 0.0
+    assert e.rounds_share < p.rounds_share < 1.0
+    assert e.worst_loss == pytest.approx(60 / 80)  # stopped in the flat start of `late`: its score from -100
+    assert p.worst_loss == pytest.approx(0.0, abs=1e-9)  # waits out the flat start, stops on the plateaus
+    assert choose([e, p, o], max_loss=0.02).rule == patient
+    assert choose([e, p, o], max_loss=1.0).rule == eager
+    assert choose([e, p], max_loss=-1.0) is None
 
 
 def test_bad_settings_are_one_line():

@@ -136,7 +136,7 @@ def test_study_config_is_checked():
     with pytest.raises(SgfError, match="study.variants: unknown 'both'"):
         StudyConfig(variants=["both"])
     with pytest.raises(SgfError, match="--set: expected section.key=value"):
-        StudyConfig(sets=["nonsense"])
+        StudyConfig(sets={"rendezvous": ["nonsense"]})
     with pytest.raises(SgfError, match="study.demos: no list of M for 'vicsek'"):
         StudyConfig(tasks=["rendezvous", "vicsek"], demos={"rendezvous": [10]}, confirm={})
     with pytest.raises(SgfError, match="study.confirm.rendezvous: expected an integer"):
@@ -179,3 +179,25 @@ def test_bc_is_tested_against_s_and_with_sgda():
     assert st.claim_text(("ma-airl", "sad"), ("bc", "normal")) == "S- beats BC + SGDA"
     table = st.verdict_table(fam, "rendezvous", 10)
     assert "S-MA-AIRL vs BC + SGDA" in table and "BC + SGDA vs BC" in table
+
+
+def test_choose_plateau_reads_the_committed_curves_and_picks_a_rule(tmp_path, monkeypatch, capsys):
+    """`sgf study --choose-plateau` on full-budget curves: a rule that stops in a flat start loses score on
+    that curve, so the chosen one waits; the pages are not written."""
+    levels = [-100 + 2.0 * t for t in range(40)] + [-20.0] * 110
+    late = [-100.0] * 60 + [-100 + 1.0 * t for t in range(60)] + [-40.0] * 30
+    for seed, curve in enumerate((levels, late)):
+        m = {"task": "rendezvous", "n_agents": 10, "demos": 300, "algo": "ma-airl", "variant": "sad", "seed": seed,
+             "return_mean": -30.0, "expert_return": -20.0, "random_return": -100.0, "curve": curve,
+             "rounds_used": 150, "stopped_by": "budget", "cell": {"id": f"cell-s{seed}"}}
+        (tmp_path / f"c{seed}").mkdir()
+        (tmp_path / f"c{seed}" / "metrics.json").write_text(json.dumps(m))
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run_cli(monkeypatch, capsys, "study", ".", "--choose-plateau", "--out", "pages")
+    assert code == 0, err
+    assert "## rendezvous: 2 curves of 150 rounds (cell-s0, cell-s1)" in out
+    assert "| 5 | 0.05 | " in out and "| 30 | 0.05 | " in out
+    chosen = out.split("chosen (fewest rounds, worst loss <= 0.02): ")[1].splitlines()[0]
+    window = int(chosen.split("plateau_window=")[1].split(" ")[0])
+    assert window == 30, chosen  # any shorter stops `late` in its flat start of 60 rounds
+    assert not (tmp_path / "pages").exists()

@@ -47,3 +47,48 @@ def moving_average(x: Sequence[float], window: int) -> list[float]:
         if i >= window - 1:
             out.append(acc / window)
     return out
+
+
+def stop_round(rule: Plateau, returns: Sequence[float]) -> int:
+    """The round at which training with this curve would have stopped (its length if never)."""
+    for t in range(1, len(returns) + 1):
+        if rule.reached(returns[:t]):
+            return t
+    return len(returns)
+
+
+@dataclass(frozen=True)
+class Choice:
+    """How a rule would have done on curves run to the full budget: the share of rounds it uses, and the
+    largest fall of the run's final score (last `tail` rounds' mean, normalised by expert minus random)."""
+
+    rule: Plateau
+    rounds_share: float
+    worst_loss: float
+
+
+def evaluate_rules(curves: Sequence[tuple[Sequence[float], float]], rules: Sequence[Plateau],
+                   tail: int = 10) -> list[Choice]:
+    """curves: (true return per round, expert minus random return) of runs made without a rule, e.g. on
+    validation seeds. A rule that had stopped a run at round t scores it by the mean of rounds t-tail..t."""
+    out = []
+    for rule in rules:
+        shares, losses = [], []
+        for returns, scale in curves:
+            r = [float("nan") if v is None else float(v) for v in returns]
+            t = stop_round(rule, r)
+            shares.append(t / len(r))
+            losses.append((_tail_mean(r, len(r), tail) - _tail_mean(r, t, tail)) / scale)
+        out.append(Choice(rule, sum(shares) / len(shares), max(losses)))
+    return out
+
+
+def choose(choices: Sequence[Choice], max_loss: float) -> Choice | None:
+    """The rule that uses the fewest rounds while no curve loses more than max_loss (None if none does)."""
+    ok = [c for c in choices if c.worst_loss <= max_loss]
+    return min(ok, key=lambda c: (c.rounds_share, c.rule.window, -c.rule.tol)) if ok else None
+
+
+def _tail_mean(returns: Sequence[float], t: int, tail: int) -> float:
+    vals = [v for v in returns[max(0, t - tail):t] if math.isfinite(v)]
+    return sum(vals) / len(vals) if vals else math.nan

@@ -6,12 +6,13 @@ STAMP := $(VENV)/.sgf-installed
 
 .PHONY: quickstart test lint bench clean
 
-# torch first, pinned to the CPU build: an open torch requirement would pull a CUDA build of several GB.
+# torch first, pinned to the CPU build: an open torch requirement would pull a CUDA build of several GB. `full` is
+# everything sgf does; a robot-side machine that only deploys an export needs '.[deploy]' (no torch).
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev,ray]'
+	$(BIN)/pip install --quiet -e '.[full,dev,ray]'
 	touch $(STAMP)
 
 quickstart: $(STAMP)

@@ -19,6 +19,7 @@ import yaml
 
 from sgf_cli.errors import SgfError
 from sgf_cli.methods import ADVERSARIAL, ALGOS, VARIANTS
+from sgf_cli.task_names import TASK_NAMES
 
 
 @dataclass(frozen=True)
@@ -178,10 +179,8 @@ def _grid_lists(section: str, cfg: Any) -> None:
 
 
 def _grid_list(section: str, name: str, values: list) -> None:
-    from sgf_cli.envs import TASKS
-
-    allowed = {"tasks": tuple(TASKS), "algos": ALGOS, "variants": VARIANTS, "extent": ("full",),
-               "main_variants": VARIANTS, "count_variants": VARIANTS, "retrain": tuple(TASKS)}
+    allowed = {"tasks": TASK_NAMES, "algos": ALGOS, "variants": VARIANTS, "extent": ("full",),
+               "main_variants": VARIANTS, "count_variants": VARIANTS, "retrain": TASK_NAMES}
     if name in allowed:
         bad = [v for v in values if v not in allowed[name]]
         if bad:

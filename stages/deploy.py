@@ -32,6 +32,14 @@ from stages.io import atomic_dir, claim, write_json
 BUILTIN = ("scripted", "random")
 
 
+def need_torch(what: str) -> None:
+    """A one-line error where deploy needs torch: an export on robots runs without it (a '.[deploy]' install)."""
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        raise SgfError(f"deploy: {what} needs torch, which is not installed (pip install '.[full]')") from None
+
+
 # -- inputs ------------------------------------------------------------------------------------
 
 
@@ -96,6 +104,7 @@ def policy_for(policy: str, task_cfg: TaskConfig | None, seed: int) -> tuple[Any
     if policy in BUILTIN:
         if task_cfg is None:
             raise SgfError(f"deploy: --policy {policy} needs a task (--task, --n-agents or params.yaml's)")
+        need_torch(f"--policy {policy}, unlike an export,")  # the task's constants come from its class
         from sgf_cli.config import make_task
 
         task = make_task(task_cfg)
@@ -134,6 +143,8 @@ def make_backend(cfg: DeployConfig, fleet: FleetConfig, task: dict | None, fault
 
         if listen_commands:
             raise SgfError("record: needs the rosbridge backend (it listens to what others send)")
+        if task is not None and obs_fn.evaders(task):
+            need_torch("the sim backend's pursuit prey (the task's evader rule)")
         try:
             sim = FleetSim(fleet, SimParams(), faults, seed=cfg.seed, task=task)
         except ValueError as e:

@@ -100,7 +100,7 @@ def test_export_and_deploy_commands(tmp_path):
             "try:\n    main()\nfinally:\n    assert 'torch' not in sys.modules, 'deploy imported torch'")
     run = [sys.executable, "-c", code, "deploy", "--backend", "sim", "--policy", str(tmp_path / "export"),
            "--n-agents", "3", "--duration", "3", "--out", str(tmp_path / "run")]
-    # Run where there is no params.yaml: validating one with a grid section imports the task registry (torch).
+    # Run where there is no params.yaml (test_deploy_without_torch runs deploy in a project folder with one).
     r = subprocess.run(run, capture_output=True, text=True, env=ENV, timeout=120, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())

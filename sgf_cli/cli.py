@@ -6,6 +6,7 @@ flags win over both. Errors print one line and exit non-zero.
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from pathlib import Path
@@ -13,8 +14,10 @@ from typing import Annotated
 
 import typer
 
+from sgf_cli import logs
 from sgf_cli.errors import Interrupted, SafetyStop, SgfError
 
+logger = logging.getLogger("sgf_cli.cli")  # by name: `python -m sgf_cli.cli` runs it as __main__
 HELP = {"help_option_names": ["-h", "--help"]}
 app = typer.Typer(
     help="Symmetry-guided multi-agent inverse RL: train an expert, collect and augment demos, learn a "
@@ -36,10 +39,24 @@ def _version(value: bool) -> None:
 
 
 @app.callback()
-def _root(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
-                                                help="Print the version and exit.")] = False) -> None:
+def _root(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+    verbose: Annotated[bool, typer.Option("-v", "--verbose", help="Also show debug messages on stderr.")] = False,
+    quiet: Annotated[bool, typer.Option("-q", "--quiet", help="Only warnings and errors on stderr, no progress "
+                                        "bars (the results still go to stdout).")] = False,
+    log_file: Annotated[Path | None, typer.Option("--log-file", help="Also append every message, debug included, "
+                                                  "with its time, to this file.")] = None,
+) -> None:
     """Symmetry-guided multi-agent inverse RL: train an expert, collect and augment demos, learn a reward and
-    a policy, evaluate, export and deploy to robots. `sgf COMMAND -h` explains each command."""
+    a policy, evaluate, export and deploy to robots. `sgf COMMAND -h` explains each command. Results go to
+    stdout, progress and warnings to stderr."""
+    if verbose and quiet:
+        raise SgfError("-v and -q: choose one")
+    logs.configure(1 if verbose else -1 if quiet else 0, log_file)
+    from sgf_cli import __version__
+
+    logger.debug("sgf %s in %s: %s", __version__, Path.cwd(), " ".join(sys.argv[1:]))
 
 ParamsOpt = Annotated[Path | None, typer.Option("--params", help="params.yaml to read (default: ./params.yaml).")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override any key: section.key=value (repeatable).")]
@@ -59,6 +76,7 @@ def _params(path: Path | None) -> Path | None:
 
         validate_file(path)
         _VALIDATED.add(key)
+        logger.debug("params: %s checked", path)
     return path
 
 
@@ -713,17 +731,22 @@ def main() -> None:
     try:
         app()
     except SafetyStop as e:
-        typer.echo(f"error: {e}", err=True)
-        sys.exit(3)
+        _fail(f"error: {e}", 3)
     except SgfError as e:
-        typer.echo(f"error: {e}", err=True)
-        sys.exit(2)
+        _fail(f"error: {e}", 2)
     except Interrupted as e:
-        typer.echo(str(e), err=True)
-        sys.exit(130)
+        _fail(str(e), 130)
     except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        sys.exit(130)
+        _fail("interrupted", 130)
+    finally:
+        logs.shutdown()
+
+
+def _fail(message: str, code: int) -> None:
+    """The one line on stderr whatever -q says (and in --log-file's file), then the exit code."""
+    typer.echo(message, err=True)
+    logs.exit_log.error(message)
+    sys.exit(code)
 
 
 if __name__ == "__main__":

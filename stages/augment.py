@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import resource
 import sys
 import time
@@ -9,17 +10,18 @@ from pathlib import Path
 
 import torch
 import typer
-from tqdm import tqdm
 
 from sgf_cli.config import AugmentConfig, TaskConfig, make_task
 from sgf_cli.data import DemoWriter, augment, augmented_meta, concat, file_sha256, read_demos, read_meta, replay
 from sgf_cli.envs import TaskParamError
 from sgf_cli.errors import SgfError
+from sgf_cli.logs import progress
 from sgf_cli.symmetry import parse_group
 from stages.io import atomic_file, claim
 
 CHUNK = 16384  # source rows per written batch (x |G| rows: one row group)
 EXACT_TOLERANCE = 1e-3  # an exact symmetry's images replay to rounding (~1e-5 at most); more is a bug
+logger = logging.getLogger(__name__)
 
 
 def run(cfg: AugmentConfig, src: str | Path, out: str | Path, expect: TaskConfig | None = None) -> dict:
@@ -52,7 +54,7 @@ def _run(cfg: AugmentConfig, src: Path, out: Path, expect: TaskConfig | None) ->
     picks = torch.randperm(out_meta.rows, generator=gen)[: cfg.check].sort().values
     checked, sources = [], []
     with atomic_file(out) as tmp, DemoWriter(tmp, out_meta) as writer:
-        for start in tqdm(range(0, len(demos), CHUNK), desc=f"augment {group.name}", unit="batch", leave=False):
+        for start in progress(range(0, len(demos), CHUNK), desc=f"augment {group.name}", unit="batch", leave=False):
             part = augment(demos.rows(slice(start, start + CHUNK)), task, group, out_meta)
             writer.write(part)
             lo = start * group.order
@@ -73,7 +75,7 @@ def _run(cfg: AugmentConfig, src: Path, out: Path, expect: TaskConfig | None) ->
     typer.echo(f"wrote {out}: {out_meta.rows} transitions ({len(demos)} x {group.order}, {group.name} "
                f"{'exact' if exact else 'approximate'}) in {seconds:.1f} s, peak memory {peak:.0f} MiB")
     if dropped:
-        typer.echo(f"note: extra columns {', '.join(dropped)} are not transformable and were left out", err=True)
+        logger.warning("augment: extra columns %s are not transformable and were left out", ", ".join(dropped))
     if check is not None:
         typer.echo(f"check: {check.rows} random augmented transitions replayed: max |step(s,a) - s'| "
                    f"{check.state:.3g} ({check.source_state:.3g} for their source rows, at most "

@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import torch
 import typer
-from tqdm import tqdm
 
 from sgf_cli.bench.envs import CLOCKS, EnvSpeed, bench_envs, keep_freed_memory
 from sgf_cli.bench.train import TrainCost
 from sgf_cli.envs import TASKS
 from sgf_cli.errors import SgfError
+from sgf_cli.logs import progress
 from stages.io import atomic_file, write_json
 
 # The targets: (task, N, B, column) -> the least agent-steps/s, and the least torch/numpy ratio
@@ -81,7 +81,7 @@ def run_envs(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int]
         torch.set_num_threads(threads)
     kept = keep_freed_memory() if keep_memory else False
     cells = len(tasks) * len(agents) * len(batches)
-    with tqdm(total=cells, desc="bench envs", unit="row", file=sys.stderr, leave=False) as bar:
+    with progress(total=cells, desc="bench envs", unit="row", leave=False) as bar:
         rows = bench_envs(tasks, agents, batches, seconds, progress=lambda _: bar.update(), clock=clock)
     per = "wall-clock second" if clock == "wall" else "CPU second of this process"
     typer.echo(f"agent-steps per {per}; torch {torch.__version__} with {torch.get_num_threads()} threads, numpy "
@@ -153,7 +153,7 @@ def run_train(tasks: Sequence[str], agents: Sequence[int], rounds: int = 3, warm
                f"disc steps x {cfg.disc_batch}, disc input {cfg.disc_input}; torch {torch.__version__} with "
                f"{torch.get_num_threads()} threads; mean of {rounds} rounds after {warmup} warm-up")
     rows = []
-    with tqdm(total=len(tasks) * len(agents), desc="bench train", unit="row", file=sys.stderr, leave=False) as bar:
+    with progress(total=len(tasks) * len(agents), desc="bench train", unit="row", leave=False) as bar:
         for name in tasks:
             for n in agents:
                 task = make_task(load(TaskConfig, "task", params_file, sets, name=name, n_agents=n))

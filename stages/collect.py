@@ -6,13 +6,13 @@ import time
 from pathlib import Path
 
 import typer
-from tqdm import tqdm
 
 from sgf_cli import __version__
 from sgf_cli.config import CollectConfig, TaskConfig, make_task
 from sgf_cli.data import collect, file_sha256, write_demos
 from sgf_cli.envs import Task
 from sgf_cli.errors import SgfError
+from sgf_cli.logs import progress
 from stages.io import atomic_file, claim
 from stages.policies import is_builtin, load_policy, resolve
 
@@ -41,7 +41,7 @@ def _run(task: Task, cfg: CollectConfig, out: Path) -> dict:
     if not is_builtin(cfg.expert, task):
         producer["expert_file"] = resolve(cfg.expert).name  # policy.pt, or expert.json (a scripted rule)
     t0 = time.perf_counter()
-    with tqdm(total=cfg.episodes, desc=f"collect {task.name} N={task.n_agents}", unit="ep", leave=False) as bar:
+    with progress(total=cfg.episodes, desc=f"collect {task.name} N={task.n_agents}", unit="ep", leave=False) as bar:
         demos, result = collect(task, policy, cfg.episodes, cfg.seed, producer, with_obs=cfg.with_obs,
                                 num_envs=cfg.num_envs, progress=bar.update)
     with atomic_file(out) as tmp:

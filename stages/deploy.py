@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import signal
 from importlib import resources
 from pathlib import Path
@@ -30,6 +31,7 @@ from sgf_cli.errors import SafetyStop, SgfError
 from stages.io import atomic_dir, claim, write_json
 
 BUILTIN = ("scripted", "random")
+logger = logging.getLogger(__name__)
 
 
 def need_torch(what: str) -> None:
@@ -198,11 +200,10 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
     backend = make_backend(cfg, fleet, task, faults_from(faults))
     armed = cfg.backend == "sim" or is_loopback(cfg.url) or cfg.arm
     if not armed:
-        typer.echo(f"dry run: not armed, publishing zero commands to {cfg.url} (add --arm to move the robots)",
-                   err=True)
+        logger.warning("dry run: not armed, publishing zero commands to %s (add --arm to move the robots)", cfg.url)
     elif cfg.backend != "sim" and fleet.cmd_timeout == 0:
-        typer.echo("deploy: warning: the fleet config says the bases have no command timeout (cmd_timeout: 0): "
-                   "if sgf is killed, the robots keep their last command", err=True)
+        logger.warning("deploy: the fleet config says the bases have no command timeout (cmd_timeout: 0): if sgf is "
+                       "killed, the robots keep their last command")
     if not cfg.stop_timeout > 0:
         raise SgfError(f"deploy.stop_timeout: must be positive, got {cfg.stop_timeout}")
     opts = DeployOptions(duration=cfg.duration, armed=armed, heading_test=cfg.heading_test, pose_wait=cfg.pose_wait,
@@ -211,8 +212,8 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
         ctl = Controller(task, fleet, backend, decide, opts, policy_name=info["policy"])
     except DeployAbort as e:
         raise SgfError(f"deploy: {e}") from None
-    ctl.on_start = lambda: typer.echo(f"deploy: preflight passed; running {info['policy']} on "
-                                      f"{len(fleet.robots)} robots for {cfg.duration:g} s", err=True)
+    ctl.on_start = lambda: logger.info("deploy: preflight passed; running %s on %d robots for %g s", info["policy"],
+                                       len(fleet.robots), cfg.duration)
     previous = signal.signal(signal.SIGTERM, raise_terminated)
     try:
         try:
@@ -263,7 +264,7 @@ def _summary(m: dict, out: Path) -> None:
         line += f"; tick {m['tick_ms']['mean']:.2f} ms mean, {m['tick_ms']['p99']:.2f} ms p99"
     typer.echo(line)
     for e in m.get("events", []):
-        typer.echo(f"  t={e['t']:.2f} s {e['kind']} {e['robot']}: {e['reason']}", err=True)
+        logger.warning(f"deploy: t={e['t']:.2f} s {e['kind']} {e['robot']}: {e['reason']}")
     typer.echo(f"wrote {out}/run.parquet and {out}/metrics.json")
 
 
@@ -280,8 +281,8 @@ def run_check(task_cfg: TaskConfig, cfg: DeployConfig, listen: float, out: str |
     arm = cfg.arm or cfg.backend == "sim"
     opts = DeployOptions()
     if cfg.arm and cfg.backend == "rosbridge" and not is_loopback(cfg.url):
-        typer.echo(f"armed: nudging each robot forward {100 * opts.nudge_speed * opts.nudge_time:.0f} cm, one at a "
-                   f"time", err=True)
+        logger.warning(f"armed: nudging each robot forward {100 * opts.nudge_speed * opts.nudge_time:.0f} cm, one at "
+                       "a time")
     view = FleetView(fleet, backend, fleet.scale_for(50.0), opts)
     previous = signal.signal(signal.SIGTERM, raise_terminated)
     report: dict[str, Any] = {}
@@ -322,6 +323,6 @@ def _print_check(rep: dict, cfg: DeployConfig) -> None:
                    f"{f(r['yaw_deg'], '7.0f'):>7} {f(err, '13.1f'):>13} {f(lat, '10.0f'):>10}  "
                    f"{'; '.join(r['problems']) or 'ok'}")
     if not rep["heading_tested"]:
-        typer.echo("heading and latency: not tested (needs --arm, and no problems above)", err=True)
+        logger.info("heading and latency: not tested (needs --arm, and no problems above)")
     elif rep["command_to_pose_latency_s"] is not None:
         typer.echo(f"command-to-pose latency (median): {1000 * rep['command_to_pose_latency_s']:.0f} ms")

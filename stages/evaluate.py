@@ -100,9 +100,9 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
         _check_recorded_expert(expert_spec, info, task)
     expert_pol = load_policy(expert_spec, task, seed=cfg.seed + 1)
     rand_pol = random_policy(task, torch.Generator().manual_seed(cfg.seed + 2))
-    from tqdm import tqdm
+    from sgf_cli.logs import progress
 
-    bar = tqdm(total=5, desc=f"evaluate {model}", unit="phase", leave=False)  # on stderr, gone when done
+    bar = progress(total=5, desc=f"evaluate {model}", unit="phase", leave=False)  # on stderr, gone when done
     scores = {}
     for name, pol in (("learned", learned_pol), ("expert", expert_pol), ("random", rand_pol)):
         bar.set_postfix_str(f"{cfg.episodes} episodes of the {name} policy")

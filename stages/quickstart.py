@@ -24,7 +24,7 @@ from pathlib import Path
 import typer
 import yaml
 
-from sgf_cli import config
+from sgf_cli import config, logs
 from sgf_cli.errors import SgfError
 
 OUT = Path("data/quickstart")
@@ -97,6 +97,7 @@ def main() -> None:
     from stages.cell import Cell, grid_cells
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # as the sgf command: small tensors, one thread each
+    logs.configure()  # as the sgf command: the stages' notes and warnings on stderr
     t0 = time.perf_counter()
     OUT.mkdir(parents=True, exist_ok=True)
     params = OUT / "params.yaml"

@@ -3,13 +3,13 @@ it) and write the run as a demo file (design: Demo files), which `sgf augment` a
 
 from __future__ import annotations
 
+import logging
 import signal
 import time
 from pathlib import Path
 
 import numpy as np
 import typer
-from tqdm import tqdm
 
 from sgf_cli import __version__
 from sgf_cli.config import DeployConfig, TaskConfig, make_task
@@ -17,8 +17,11 @@ from sgf_cli.data import write_demos
 from sgf_cli.deploy.fleet import FleetError
 from sgf_cli.deploy.loop import Terminated
 from sgf_cli.errors import SgfError
+from sgf_cli.logs import progress
 from stages.deploy import fleet_for, make_backend, raise_terminated
 from stages.io import atomic_file, claim
+
+logger = logging.getLogger(__name__)
 
 
 def run(task_cfg: TaskConfig, cfg: DeployConfig, duration: float, out: str | Path, smooth: float = 0.05) -> dict:
@@ -45,9 +48,9 @@ def _run(task_cfg: TaskConfig, cfg: DeployConfig, duration: float, out: Path, sm
             backend.connect(cfg.connect_timeout)
         except FleetError as e:
             raise SgfError(f"record: {e}") from None
-        typer.echo(f"record: listening to {len(fleet.robots)} robots on {cfg.url} for {duration:g} s", err=True)
+        logger.info("record: listening to %d robots on %s for %g s", len(fleet.robots), cfg.url, duration)
         t0 = time.monotonic()
-        with tqdm(total=round(duration), desc=f"record {len(fleet.robots)} robots", unit="s", leave=False) as bar:
+        with progress(total=round(duration), desc=f"record {len(fleet.robots)} robots", unit="s", leave=False) as bar:
             while (left := duration - (time.monotonic() - t0)) > 0:
                 time.sleep(min(0.25, left))
                 bar.update(int(time.monotonic() - t0) - bar.n)

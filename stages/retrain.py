@@ -16,7 +16,6 @@ from dataclasses import asdict
 from pathlib import Path
 
 import typer
-from tqdm import tqdm
 
 from sgf_cli import __version__
 from sgf_cli.config import TrainConfig
@@ -25,6 +24,7 @@ from sgf_cli.envs import TaskParamError, get_task, task_from_params
 from sgf_cli.errors import SgfError
 from sgf_cli.irl.discriminator import disc_from_payload, disc_payload, spec_from_payload
 from sgf_cli.irl.retrain import retrainer, transfers_to
+from sgf_cli.logs import progress
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from stages.evaluate import read_train_info
 from stages.io import atomic_dir, claim, write_json
@@ -65,7 +65,7 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
 def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, info: dict, out: Path, force: bool) -> dict:
     trainer, reward_fn = retrainer(task, disc, s.mappo, cfg.seed, s.device, cfg.retrain_reward == "shaped")
     t0 = time.perf_counter()  # the adversarial run's plateau rule, on this run's own true return
-    with tqdm(total=cfg.iterations, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
+    with progress(total=cfg.iterations, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
         while (trainer.iteration < cfg.iterations
                and not s.stop.reached([h["episode_return"] for h in trainer.history])):
             stats = trainer.train_iteration(reward_fn)

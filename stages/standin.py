@@ -9,17 +9,18 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import sys
 import time
 from pathlib import Path
-
-import typer
 
 from sgf_cli.config import TaskConfig
 from sgf_cli.deploy.simulator import FleetSim, SimParams
 from sgf_cli.errors import SgfError
 from stages.deploy import faults_from, fleet_for
 from stages.io import atomic_file
+
+logger = logging.getLogger(__name__)
 
 
 def run(task_cfg: TaskConfig, robots: int, config: str, host: str, port: int, seed: int = 0,
@@ -35,8 +36,8 @@ def run(task_cfg: TaskConfig, robots: int, config: str, host: str, port: int, se
     from sgf_cli.deploy.protocol import is_loopback
 
     if not is_loopback(f"ws://{host}:1" if ":" not in host else f"ws://[{host}]:1"):
-        typer.echo(f"standin: warning: listening on {host}, reachable from other machines: the bridge has no "
-                   "authentication, and anyone who reaches it can command the simulated robots", err=True)
+        logger.warning("standin: listening on %s, reachable from other machines: the bridge has no authentication, "
+                       "and anyone who reaches it can command the simulated robots", host)
     if drive is not None:
         if drive not in ("differential", "mecanum"):
             raise SgfError(f"standin: --drive is differential or mecanum, got {drive!r}")
@@ -54,8 +55,8 @@ def run(task_cfg: TaskConfig, robots: int, config: str, host: str, port: int, se
 
     def ready(bound: int) -> None:
         print(bound, flush=True)
-        typer.echo(f"standin: {len(fleet.robots)} robots ({', '.join(r.name for r in fleet.robots)}) on "
-                   f"ws://{host}:{bound}, mocap {mocap_rate:g} Hz; stop with Ctrl-C or SIGTERM", err=True)
+        logger.info(f"standin: {len(fleet.robots)} robots ({', '.join(r.name for r in fleet.robots)}) on "
+                    f"ws://{host}:{bound}, mocap {mocap_rate:g} Hz; stop with Ctrl-C or SIGTERM")
 
     try:
         truth = standin.run(fleet, sim, host, port, ready, mocap_rate=mocap_rate, duration=duration)
@@ -65,7 +66,7 @@ def run(task_cfg: TaskConfig, robots: int, config: str, host: str, port: int, se
         with atomic_file(log) as tmp:
             tmp.write_text(json.dumps(truth, default=float) + "\n")
     n_cmd = len(truth["commands"])
-    typer.echo(f"standin: {n_cmd} commands received, {len(truth['collisions'])} collisions, "
-               f"{len(truth['exits'])} arena exits" + (f"; ground truth in {log}" if log else ""), err=True)
+    logger.info(f"standin: {n_cmd} commands received, {len(truth['collisions'])} collisions, "
+                f"{len(truth['exits'])} arena exits" + (f"; ground truth in {log}" if log else ""))
     sys.stdout.flush()
     return truth

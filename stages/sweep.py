@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import logging
 import os
 import shutil
 import signal
@@ -34,10 +35,10 @@ from pathlib import Path
 from typing import Any
 
 import typer
-from tqdm import tqdm
 
 from sgf_cli.config import SweepConfig
 from sgf_cli.errors import SgfError
+from sgf_cli.logs import progress
 from stages.cell import (
     Cell,
     CellJob,
@@ -52,6 +53,7 @@ from stages.cell import (
 )
 
 WORKER_ENV = {"TQDM_MININTERVAL": "15"}  # cells' own bars go to their logs: a line every 15 s is plenty
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -127,6 +129,9 @@ def _init_worker(threads: int, cwd: str | None = None, parent_watch: bool = True
     if parent_watch:
         _die_with_parent()
     os.environ.update(WORKER_ENV, OMP_NUM_THREADS=str(threads))
+    from sgf_cli import logs
+
+    logs.configure()  # a job's notes and warnings into its log with its output (_logged redirects stderr)
     if cwd is not None:
         os.chdir(cwd)
     import torch
@@ -251,8 +256,8 @@ class _Ray:
             else:
                 # Ray's gcs_server and raylet listen on every interface whatever the node address (seen with
                 # ss -ltnp, Ray 2.x, _node_ip_address=127.0.0.1): say so rather than imply it is local only.
-                typer.echo("sweep: warning: a local Ray listens on every network interface, without "
-                           "authentication; use it on a trusted network (or behind a firewall)", err=True)
+                logger.warning("sweep: a local Ray listens on every network interface, without authentication; "
+                               "use it on a trusted network (or behind a firewall)")
                 ray.init(num_cpus=(jobs * threads) or None, **kwargs)
         self.fn = ray.remote(num_cpus=threads, max_retries=0)(_remote_job)
         self._inputs: dict[Any, Any] = {}
@@ -322,6 +327,8 @@ def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig
     t0 = time.perf_counter()
     tjobs, todo, done = plan(params_file, sets, match, force, cells)
     result = SweepResult(skipped=[_name(j) for j in done])
+    for j in done:
+        logger.debug("skipping %s: complete", _name(j))
     cores = os.cpu_count() or 1
     if dry_run:
         for j in [*tjobs, *todo]:
@@ -349,8 +356,8 @@ def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig
     previous = signal.signal(signal.SIGTERM, _terminated) if threading.current_thread() is threading.main_thread() \
         else None
     try:
-        with tqdm(total=len(tjobs) + len(todo), desc=f"sweep ({cfg.backend}, {backend.jobs} at once)",
-                  unit="job", file=sys.stderr) as bar:
+        with progress(total=len(tjobs) + len(todo), desc=f"sweep ({cfg.backend}, {backend.jobs} at once)",
+                      unit="job") as bar:
             while queue or inflight:
                 while queue and len(inflight) < backend.jobs:
                     job = queue.pop(0)
@@ -369,7 +376,7 @@ def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig
                             queue += waiting.get(job.team, [])
                     else:
                         result.failed[name] = msg
-                        tqdm.write(f"failed {name}: {msg} (log: {_log_path(job)})", file=sys.stderr)
+                        logger.warning("failed %s: %s (log: %s)", name, msg, _log_path(job))
                         if isinstance(job, TeamJob):
                             for cj in waiting.get(job.team, []):
                                 result.failed[_name(cj)] = f"its team {job.team.name} failed"

@@ -19,7 +19,6 @@ from typing import Any
 
 import torch
 import typer
-from tqdm import tqdm
 
 from sgf_cli import __version__, methods
 from sgf_cli.config import TaskConfig, TrainConfig, make_task, torch_device
@@ -29,6 +28,7 @@ from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_payload
 from sgf_cli.irl.plateau import Plateau
 from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
+from sgf_cli.logs import progress
 from sgf_cli.marl.bc import BcConfig, behaviour_clone
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.marl.policy import GaussianActor, read_torch_file, save_policy, write_torch_file
@@ -206,8 +206,8 @@ def _train(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, resume: 
     tracker = Tracker.from_history(work / "dvclive", trainer.history)
     t0 = time.perf_counter()
     steps_done = 0
-    bar = tqdm(total=cfg.iterations, initial=trainer.round, desc=f"train {cfg.algo} {variant_of(cfg)}",
-               unit="round", leave=False)
+    bar = progress(total=cfg.iterations, initial=trainer.round, desc=f"train {cfg.algo} {variant_of(cfg)}",
+                   unit="round", leave=False)
     converged = s.stop.reached([h["true_return"] for h in trainer.history])  # a resumed run may be there already
     try:
         while trainer.round < cfg.iterations and not converged:

@@ -17,9 +17,9 @@ into DIR.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import shutil
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from sgf_cli.config import TaskConfig, TrainExpertConfig, make_task, torch_devic
 from sgf_cli.envs import Task
 from sgf_cli.errors import Interrupted, SgfError
 from sgf_cli.evaluation.rollout import Policy, random_policy, rollout, scripted_policy
+from sgf_cli.logs import progress
 from sgf_cli.marl import Mappo, MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from sgf_cli.marl.pretrain import ImitationConfig, imitate
@@ -43,6 +44,7 @@ EXPERTS = ("auto", "mappo", "scripted")
 DEFAULT_EXPERT = {"vicsek": "scripted"}  # the Vicsek rule is the expert (design: Vicsek); the others train
 # Parameters that may change when a run is resumed: they do not alter what one iteration computes.
 RESUMABLE = {"iterations", "checkpoint_every", "eval_episodes", "eval_seed", "expert", "device"}
+logger = logging.getLogger(__name__)
 CURVE_KEYS = ("episode_return", "policy_loss", "value_loss", "entropy", "action_std", "approx_kl", "clip_frac",
               "explained_variance", "capture_rate", "agent_steps_per_s", "env_steps_per_s")
 
@@ -100,7 +102,7 @@ def run(task_cfg: TaskConfig, cfg: TrainExpertConfig, out: Path, resume: bool = 
 
 
 def _scripted(task: Task, cfg: TrainExpertConfig, out: Path, force: bool) -> dict[str, Any]:
-    typer.echo(f"{task.name} N={task.n_agents}: the expert is the task's scripted rule; evaluating it", err=True)
+    logger.info("%s N=%d: the expert is the task's scripted rule; evaluating it", task.name, task.n_agents)
     metrics = _metrics(task, cfg, None, expert="scripted")
     with atomic_dir(out, force=force) as tmp:
         write_json(tmp / "expert.json", {"kind": SCRIPTED_KIND, "task": {"name": task.name, **task.params()},
@@ -121,10 +123,10 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
         trainer, source, warm = _resume(task, cfg, mcfg, out, work)
         if source.parent != work:  # extending a finished run: start a fresh working folder from it
             shutil.rmtree(work, ignore_errors=True)
-        typer.echo(f"resuming from {source} at iteration {trainer.iteration}", err=True)
+        logger.info("resuming from %s at iteration %d", source, trainer.iteration)
     else:
         if work.exists():
-            typer.echo(f"discarding the unfinished run in {work} (use --resume to continue one)", err=True)
+            logger.info("discarding the unfinished run in %s (use --resume to continue one)", work)
             shutil.rmtree(work)
         trainer = Mappo(task, mcfg, seed=cfg.seed, device=torch_device("train_expert.device", cfg.device))
         warm = {}
@@ -153,14 +155,12 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
 
 
 def _warm_start(trainer: Mappo, task: Task, cfg: TrainExpertConfig, law: str) -> dict[str, Any]:
-    from tqdm import tqdm
-
     teacher = scripted_policy(task, torch.Generator().manual_seed(cfg.seed), law)
     worlds = max(1, round(cfg.warm_start_samples / (cfg.warm_start_steps * task.n_agents)))
     icfg = ImitationConfig(rounds=cfg.warm_start_rounds, num_envs=worlds, steps=cfg.warm_start_steps,
                            epochs=cfg.warm_start_epochs)
-    with tqdm(total=icfg.rounds, desc=f"warm start: DAgger on the {law} law", unit="round", file=sys.stderr,
-              dynamic_ncols=True) as bar:
+    with progress(total=icfg.rounds, desc=f"warm start: DAgger on the {law} law", unit="round",
+                  dynamic_ncols=True) as bar:
         def tick(mse: float) -> None:
             bar.set_postfix({"mse": f"{mse:.3f}"}, refresh=False)
             bar.update(1)
@@ -168,8 +168,8 @@ def _warm_start(trainer: Mappo, task: Task, cfg: TrainExpertConfig, law: str) ->
         fit = imitate(trainer.actor, task, teacher, icfg, generator=trainer.generator, progress=tick)
     # What MAPPO starts from, scored as the final policy will be (so the fine-tuning's share is on record).
     start = rollout(task, trainer.policy(deterministic=True), cfg.eval_episodes, seed=cfg.eval_seed).summary()
-    typer.echo(f"warm start: the imitated actor scores {start['return_mean']:.2f}"
-               + (f" (captured {100 * start['terminated_rate']:.0f}%)" if task.name == "pursuit" else ""), err=True)
+    logger.info(f"warm start: the imitated actor scores {start['return_mean']:.2f}"
+                + (f" (captured {100 * start['terminated_rate']:.0f}%)" if task.name == "pursuit" else ""))
     return {"law": law, **fit, "return_mean": start["return_mean"], "terminated_rate": start["terminated_rate"]}
 
 
@@ -206,10 +206,8 @@ def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path,
 
 
 def _loop(trainer: Mappo, cfg: TrainExpertConfig, work: Path, live: Tracker, warm: dict) -> None:
-    from tqdm import tqdm
-
-    bar = tqdm(total=cfg.iterations, initial=trainer.iteration, desc=f"mappo {trainer.task.name}", unit="it",
-               file=sys.stderr, dynamic_ncols=True)
+    bar = progress(total=cfg.iterations, initial=trainer.iteration, desc=f"mappo {trainer.task.name}", unit="it",
+                   dynamic_ncols=True)
     try:
         while trainer.iteration < cfg.iterations:
             stats = trainer.train_iteration()

@@ -137,12 +137,12 @@ def test_the_prey_runs_the_evader_rule_once_the_hunt_starts(tmp_path):
 
 
 @pytest.mark.parametrize(("host", "warned"), [("0.0.0.0", True), ("127.0.0.1", False)])
-def test_listening_beyond_this_machine_warns(host, warned, capsys, monkeypatch):
+def test_listening_beyond_this_machine_warns(host, warned, caplog, monkeypatch):
     from sgf_cli.config import TaskConfig
     from sgf_cli.deploy import standin
     from stages import standin as stage
 
     monkeypatch.setattr(standin, "run", lambda *a, **k: {"commands": [], "collisions": [], "exits": []})  # no server
     stage.run(TaskConfig(name="rendezvous", n_agents=2), 2, "", host, 0, duration=0.3)
-    err = capsys.readouterr().err
-    assert ("reachable from other machines" in err) is warned
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert any("reachable from other machines" in w for w in warnings) is warned

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import signal
 from importlib import resources
 from pathlib import Path
@@ -28,6 +29,7 @@ from sgf_cli.deploy.protocol import is_loopback
 from sgf_cli.deploy.runner import PolicyMismatch, verify
 from sgf_cli.deploy.simulator import Fault, FleetSim, SimParams, parse_fault
 from sgf_cli.errors import SafetyStop, SgfError
+from sgf_cli.logs import progress
 from stages.io import atomic_dir, claim, write_json
 
 BUILTIN = ("scripted", "random")
@@ -214,6 +216,7 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
         raise SgfError(f"deploy: {e}") from None
     ctl.on_start = lambda: logger.info("deploy: preflight passed; running %s on %d robots for %g s", info["policy"],
                                        len(fleet.robots), cfg.duration)
+    ctl.on_status = status = StatusLine(cfg.duration)
     previous = signal.signal(signal.SIGTERM, raise_terminated)
     try:
         try:
@@ -226,6 +229,7 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
         backend.close()
         raise SystemExit(143) from None
     finally:
+        status.close()
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         backend.close()
@@ -254,6 +258,26 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
         where = f" after {metrics.get('duration_s', 0):.1f} s" if len(result.log) else " before moving"
         raise SafetyStop(f"deploy: stopped{where}: {result.reason}")
     return metrics
+
+
+class StatusLine:
+    """The live status line on stderr while the loop runs (Controller.on_status; hidden by sgf -q): seconds
+    run of the duration, tick rate, robots driving, spread. Gone when the run ends."""
+
+    def __init__(self, duration: float) -> None:
+        self.duration, self.bar = duration, None
+
+    def __call__(self, s: dict[str, Any]) -> None:
+        if self.bar is None:
+            self.bar = progress(total=max(1, math.ceil(self.duration)), unit="s", leave=False,
+                                bar_format="deploy {n}/{total} s |{bar}| {desc}")
+        self.bar.n = min(int(s["t"]), self.bar.total)
+        self.bar.set_description_str(f"{s['rate_hz']:.1f} Hz, {s['robots_ok']}/{s['robots']} robots ok, spread "
+                                     f"{s['spread_m']:.2f} m")  # and redraws the line
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _summary(m: dict, out: Path) -> None:

@@ -21,7 +21,7 @@ def _task(name: str, n: int) -> dict:
 
 
 def _run(name="rendezvous", n=5, faults=(), duration=12.0, policy="scripted", seed=1, drive="differential",
-         estop_at=None, armed=True):
+         estop_at=None, armed=True, on_status=None):
     task = _task(name, n)
     ev = 1 if name == "pursuit" else 0
     cfg = FleetConfig(robots=limos(n + ev, ev, drive))
@@ -30,6 +30,7 @@ def _run(name="rendezvous", n=5, faults=(), duration=12.0, policy="scripted", se
     fleet.connect(1.0)
     decide = scripted(task) if policy == "scripted" else random_policy(task, seed)
     ctl = Controller(task, cfg, fleet, decide, DeployOptions(duration=duration, armed=armed))
+    ctl.on_status = on_status
     res = ctl.execute()
     return ctl, res, sim.ground_truth(), cfg
 
@@ -200,3 +201,16 @@ def test_an_export_says_its_task_and_n(tmp_path, monkeypatch, capsys):
     code, _, err = run_cli(monkeypatch, capsys, "deploy", "--backend", "sim", "--policy", str(export),
                            "--duration", "0.5", "--out", "run2", "--n-agents", "4")
     assert code != 0 and "4" in err and not (tmp_path / "run2").exists()
+
+
+def test_the_status_each_second_counts_the_robots_driving():
+    """Controller.on_status (sgf deploy's live status line): once a second, the tick rate, the robots with
+    fresh poses that are not stopped, and the spread. limo1's poses are NaN for 1.5 s (after the ~1 s
+    preflight, from about 2 s into the loop)."""
+    seen = []
+    ctl, res, truth, _ = _run(faults=("nan:limo1@3-4.5",), duration=6.0, on_status=seen.append)
+    assert res.completed and [round(s["t"]) for s in seen] == [1, 2, 3, 4, 5]
+    assert all(s["rate_hz"] == pytest.approx(20.0) and s["robots"] == 5 for s in seen)
+    ok = [s["robots_ok"] for s in seen]
+    assert ok[0] == ok[-1] == 5 and 4 in ok, ok
+    assert seen[-1]["spread_m"] < seen[0]["spread_m"]  # rendezvous: they gather

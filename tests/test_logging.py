@@ -121,3 +121,13 @@ def test_quiet_hides_progress_bars_and_the_library_configures_nothing(capsys):
     logs.shutdown()
     assert root.handlers == before
 
+
+def test_deploy_shows_a_live_status_line_unless_quiet(monkeypatch, capsys):
+    args = ("deploy", "--backend", "sim", "--policy", "scripted", "--task", "rendezvous", "--n-agents", "3",
+            "--duration", "2.5", "--out", "run")
+    code, out, err = run_cli(monkeypatch, capsys, *args)
+    assert code == 0, err
+    assert re.search(r"deploy 1/3 s \|.*\| 20\.0 Hz, 3/3 robots ok, spread \d+\.\d\d m", err), repr(err)
+    assert "robots ok" not in out and "wrote run/run.parquet" in out
+    code, out, err = run_cli(monkeypatch, capsys, "-q", *args[:-1], "run2")
+    assert code == 0 and err == "" and "wrote run2/run.parquet" in out

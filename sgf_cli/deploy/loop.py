@@ -26,6 +26,7 @@ from sgf_cli.deploy.safety import Watchdog, clamp_speed, clamp_twist, geofence, 
 
 # (state vector [state_dim], observations [N, obs_dim]) -> actions [N, act_dim]
 Decide = Callable[[np.ndarray, np.ndarray], np.ndarray]
+STATUS_EVERY = 1.0  # s (the fleet's clock) between calls of Controller.on_status
 
 
 class DeployAbort(RuntimeError):
@@ -269,6 +270,7 @@ class Controller(FleetView):
         self.every = int(round(every))
         self._stopped = np.zeros(len(self.names), dtype=bool)
         self.on_start: Callable[[], None] | None = None  # called once the preflight has passed
+        self.on_status: Callable[[dict[str, Any]], None] | None = None  # with `status`, each STATUS_EVERY s
 
     def state_vector(self, s: Sensed) -> np.ndarray:
         a, e = self.agents, self.evaders
@@ -357,10 +359,25 @@ class Controller(FleetView):
         if self.on_start is not None:
             self.on_start()
         k = 0
+        shown = None  # (ticks, time) at the last status, or after the first tick
         while self.clock.now() - self.t_start < self.options.duration - 1e-9:
             self.tick(k, log)
             k += 1
+            now = self.clock.now()
+            if shown is None:
+                shown = (k, now)
+            elif self.on_status is not None and now - shown[1] >= STATUS_EVERY:
+                self.on_status(self.status(log, (k - shown[0]) / (now - shown[1])))
+                shown = (k, now)
             self.clock.sleep_until(self.t_start + k * self.period)
+
+    def status(self, log: RunLog, rate: float) -> dict[str, Any]:
+        """The run at its last tick, for a live status line: seconds since the start, the tick rate (Hz) since
+        the last status, the commanded robots driving (fresh poses, not stopped) and the spread (m)."""
+        pose, ok = log.rows["pose"][-1], self.commanded & log.rows["fresh"][-1] & ~log.rows["stopped"][-1]
+        ev = pose[self.evaders[0], :2] if len(self.evaders) else None
+        return {"t": float(log.rows["t"][-1]), "rate_hz": rate, "robots_ok": int(ok.sum()),
+                "robots": int(self.commanded.sum()), "spread_m": self._spread(pose[self.agents, :2], ev)}
 
     def execute(self) -> RunResult:
         """Preflight, then the loop for `duration`; the robots get zeros however it ends."""

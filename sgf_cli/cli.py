@@ -1,7 +1,8 @@
 """The `sgf` command line: one command per stage. It parses, then calls stages.<name>.run.
 
 Every command reads params.yaml (--params) and takes --set section.key=value for any key; explicit
-flags win over both. Errors print one line and exit non-zero.
+flags win over both; `--help` shows the value each such flag takes now (sgf_cli.help_params). Errors print
+one line and exit non-zero.
 """
 
 from __future__ import annotations
@@ -16,17 +17,18 @@ import typer
 
 from sgf_cli import logs
 from sgf_cli.errors import Interrupted, SafetyStop, SgfError
+from sgf_cli.help_params import Typer
 
 logger = logging.getLogger("sgf_cli.cli")  # by name: `python -m sgf_cli.cli` runs it as __main__
 HELP = {"help_option_names": ["-h", "--help"]}
-app = typer.Typer(
+app = Typer(  # --help shows each params-backed flag's current value (sgf_cli.help_params)
     help="Symmetry-guided multi-agent inverse RL: train an expert, collect and augment demos, learn a "
     "reward and a policy, evaluate, export and deploy to robots.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     context_settings=HELP,
 )
-bench_app = typer.Typer(help="Benchmarks that print tables.", no_args_is_help=True, context_settings=HELP)
+bench_app = Typer(help="Benchmarks that print tables.", no_args_is_help=True, context_settings=HELP)
 app.add_typer(bench_app, name="bench")
 
 
@@ -452,7 +454,7 @@ def export(
     stage.run(cfg, policy, out, force=force)
 
 
-deploy_app = typer.Typer(help="Run a policy on a fleet (`sgf deploy`), or check the fleet first (`sgf deploy "
+deploy_app = Typer(help="Run a policy on a fleet (`sgf deploy`), or check the fleet first (`sgf deploy "
                          "check`).", invoke_without_command=True, context_settings=HELP)
 app.add_typer(deploy_app, name="deploy")
 

@@ -97,7 +97,8 @@ train:
                                       # method alike, with these bc_ keys); false: a random start, as the paper
   device: cpu                         # cpu | cuda | cuda:K (as train_expert.device)
   retrain_reward: g                   # sgf retrain's frozen reward: g (AIRL's disentangled reward; GAIL: its logit)
-                                      # | shaped (AIRL's f = g + gamma h(s') - h(s), what its generator trained on)
+                                      # | shaped (AIRL's f = g + gamma h(s') - h(s)) | soft (the adversarial
+                                      # generator's own: AIRL's f - log pi, with the fresh policy's log pi)
   checkpoint_every: 10
   seed: 0
 

@@ -364,7 +364,8 @@ def retrain(
     iterations: Annotated[int | None, typer.Option(help="MAPPO rounds (train.iterations).")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed (train.seed).")] = None,
     reward_form: Annotated[str | None, typer.Option(help="g: AIRL's disentangled reward (GAIL: its logit) | "
-                                                    "shaped: AIRL's f = g + gamma h(s') - h(s) "
+                                                    "shaped: AIRL's f = g + gamma h(s') - h(s) | soft: the "
+                                                    "adversarial generator's own, f - log pi "
                                                     "(train.retrain_reward).")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,

@@ -115,8 +115,8 @@ class TrainConfig:
     # observation statistics then kept; off: the random start the paper uses.
     bc_warm_start: bool = field(default=False, metadata={"hash_absent": False})
     device: str = field(default="cpu", metadata={"hash_absent": "cpu"})  # where the worlds and networks live
-    # sgf retrain: which frozen reward the fresh policy trains on: g (AIRL's disentangled reward; GAIL's logit)
-    # or shaped (AIRL's f = g + gamma h(s') - h(s), the potential-shaped reward the generator was trained on).
+    # sgf retrain: which frozen reward the fresh policy trains on (sgf_cli.irl.retrain.REWARD_FORMS): g, shaped
+    # (AIRL's f) or soft (the adversarial generator's own reward, AIRL's f - log pi).
     retrain_reward: str = field(default="g", metadata={"hash_absent": "g"})
     checkpoint_every: int = 10
     seed: int = 0

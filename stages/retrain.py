@@ -63,7 +63,7 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
 
 
 def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, info: dict, out: Path, force: bool) -> dict:
-    trainer, reward_fn = retrainer(task, disc, s.mappo, cfg.seed, s.device, cfg.retrain_reward == "shaped")
+    trainer, reward_fn = retrainer(task, disc, s.mappo, cfg.seed, s.device, cfg.retrain_reward)
     t0 = time.perf_counter()  # the adversarial run's plateau rule, on this run's own true return
     with progress(total=cfg.iterations, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
         while (trainer.iteration < cfg.iterations

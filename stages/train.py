@@ -27,6 +27,7 @@ from sgf_cli.errors import Interrupted, SgfError
 from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import DiscriminatorSpec, disc_payload
 from sgf_cli.irl.plateau import Plateau
+from sgf_cli.irl.retrain import REWARD_FORMS
 from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
 from sgf_cli.logs import progress
 from sgf_cli.marl.bc import BcConfig, behaviour_clone
@@ -57,8 +58,8 @@ def _check(cfg: TrainConfig) -> None:
         raise SgfError(f"train.disc_input: expected obs or state, got {cfg.disc_input!r}")
     if cfg.gail_reward not in ("logit", "neg_log"):
         raise SgfError(f"train.gail_reward: expected logit or neg_log, got {cfg.gail_reward!r}")
-    if cfg.retrain_reward not in ("g", "shaped"):
-        raise SgfError(f"train.retrain_reward: expected g or shaped, got {cfg.retrain_reward!r}")
+    if cfg.retrain_reward not in REWARD_FORMS:
+        raise SgfError(f"train.retrain_reward: expected one of {', '.join(REWARD_FORMS)}, got {cfg.retrain_reward!r}")
 
 
 def expert_batch(task, demos_path: Path, cfg: TrainConfig) -> tuple[TransitionBatch, dict[str, Any]]:

@@ -59,9 +59,16 @@ def test_the_reward_it_trains_on_is_the_learned_one(models):
     want = disc.recovered_reward(rollout_transitions(rollout)).reshape(rollout.reward.shape)
     assert torch.allclose(got, want) and not torch.allclose(got, rollout.reward)
     batch = rollout_transitions(rollout)  # shaped: AIRL's f = g + gamma h(s') - h(s), what its generator saw
-    shaped = learned_reward(disc, shaped=True)(rollout).reshape(-1, task.n_agents)
+    shaped = learned_reward(disc, "shaped")(rollout).reshape(-1, task.n_agents)
     assert torch.allclose(shaped, disc.reward_g(batch) + disc.shaping(batch), atol=1e-6)
     assert not torch.allclose(shaped, got.reshape(-1, task.n_agents))
+    # soft: the generator's reward in the loop, f - log pi(a|o) of the policy being trained
+    soft = learned_reward(disc, "soft", trainer.actor)(rollout).reshape(-1, task.n_agents)
+    with torch.no_grad():
+        logp = trainer.actor.log_prob(batch.obs, batch.action)
+    assert torch.allclose(soft, shaped - logp, atol=1e-5) and not torch.allclose(soft, shaped, atol=1e-3)
+    with pytest.raises(ValueError, match="soft needs the policy"):
+        learned_reward(disc, "soft")
     assert not any(p.requires_grad for p in disc.parameters())  # frozen: nothing can train it
 
 

@@ -14,18 +14,33 @@ from sgf_cli.envs import Task
 from sgf_cli.irl.discriminator import Discriminator, DiscriminatorSpec
 from sgf_cli.irl.trainer import rollout_transitions
 from sgf_cli.marl.mappo import Mappo, MappoConfig, RewardFn, Rollout
+from sgf_cli.marl.policy import GaussianActor
+
+REWARD_FORMS = ("g", "shaped", "soft")
 
 
-def learned_reward(disc: Discriminator, shaped: bool = False) -> RewardFn:
-    """The frozen reward of every step of a rollout, [T, B, N]. shaped: AIRL's f = g + gamma h(s') - h(s), the
-    same optimal policy as g in theory (potential shaping), but h's gradient toward the demos is dense."""
+def learned_reward(disc: Discriminator, form: str = "g", actor: GaussianActor | None = None) -> RewardFn:
+    """The frozen reward of every step of a rollout, [T, B, N], in one of three forms:
+    g: the recovered reward the analysis reads (AIRL's g; GAIL's logit);
+    shaped: AIRL's f = g + gamma h(s') - h(s), the same optimal policy as g in theory (potential shaping);
+    soft: the generator's own reward in the adversarial loop (AIRL: f - log pi(a|o), maximum-entropy RL on f),
+    with log pi of the fresh `actor`."""
+    if form not in REWARD_FORMS:
+        raise ValueError(f"retrain_reward: expected one of {', '.join(REWARD_FORMS)}, got {form!r}")
+    if form == "soft" and actor is None:
+        raise ValueError("retrain_reward: soft needs the policy whose log pi it subtracts")
     disc = disc.eval()
     for p in disc.parameters():
         p.requires_grad_(False)
 
     def reward(rollout: Rollout) -> torch.Tensor:
+        batch = rollout_transitions(rollout)
         with torch.no_grad():
-            return disc.recovered_reward(rollout_transitions(rollout), shaped).reshape(rollout.reward.shape)
+            if form == "soft":
+                r = disc.policy_reward(batch, actor.log_prob(batch.obs, batch.action))
+            else:
+                r = disc.recovered_reward(batch, form == "shaped")
+        return r.reshape(rollout.reward.shape)
 
     return reward
 
@@ -48,6 +63,7 @@ def transfers_to(source: Task, spec: DiscriminatorSpec, target: Task) -> str | N
 
 
 def retrainer(task: Task, disc: Discriminator, cfg: MappoConfig, seed: int,
-              device: str | torch.device = "cpu", shaped: bool = False) -> tuple[Mappo, RewardFn]:
+              device: str | torch.device = "cpu", form: str = "g") -> tuple[Mappo, RewardFn]:
     """A fresh generator and the frozen reward it trains on: `trainer.train_iteration(reward)` per round."""
-    return Mappo(task, cfg, seed, device), learned_reward(disc.to(device), shaped)
+    trainer = Mappo(task, cfg, seed, device)
+    return trainer, learned_reward(disc.to(device), form, trainer.actor)

@@ -437,9 +437,13 @@ def _coerce(key: str, hint: Any, value: Any) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise SgfError(f"{key}: expected a number, got {value!r}")
-        if not math.isfinite(value):  # lr=.inf stopped training later with an error blaming the learning rates
+        try:
+            number = float(value)
+        except OverflowError:  # an int beyond the float range (400 digits in YAML): not a traceback
+            number = math.inf
+        if not math.isfinite(number):  # lr=.inf stopped training later with an error blaming the learning rates
             raise SgfError(f"{key}: expected a finite number, got {value!r}")
-        return float(value)
+        return number
     if hint is str:
         if not isinstance(value, str):
             raise SgfError(f"{key}: expected a string, got {value!r}")

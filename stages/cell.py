@@ -6,10 +6,12 @@ train_expert -> collect -> augment stages. DVC runs `sgf cell` per matrix entry;
 same `run_team` / `run_cell` in a process pool or on Ray, so both write the same artefacts:
 
     ROOT/teams/TASK-nN/{expert/, demos.parquet, demos_aug.parquet}
-    ROOT/cells/TASK-nN-mM-ALGO-VARIANT-sSEED/{model/, eval/, metrics.json}
+    ROOT/cells/TASK-nN-mM-ALGO-VARIANT-sSEED/{model/, eval/, scores.json, metrics.json}
 
-A cell is complete when its metrics.json exists: it is written last and atomically, and removed before
-a cell is redone, so a killed cell is never taken for a finished one.
+metrics.json is the cell's record (its identity, the evaluation, the curve, hashes and timings: what sgf
+report, sgf study and the sweep read); scores.json holds its numbers alone, what dvc.yaml declares as the
+cell's metrics. A cell is complete when its metrics.json exists: it is written last and atomically, and
+removed before a cell is redone, so a killed cell is never taken for a finished one.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from sgf_cli.config import (
 )
 from sgf_cli.errors import SgfError
 from sgf_cli.methods import ALGOS, VARIANT_FLAGS, has_variant
-from stages.io import write_json
+from stages.io import SCORES, write_json, write_metrics
 
 GRID_ROOT = "data/grid"
 PAPER_ROOT = "data/paper"
@@ -123,6 +125,10 @@ class Cell:
     @property
     def metrics(self) -> Path:
         return self.dir / "metrics.json"
+
+    @property
+    def scores(self) -> Path:
+        return self.dir / SCORES
 
     @property
     def retrained(self) -> Path:
@@ -377,7 +383,7 @@ def run_cell(job: CellJob) -> dict[str, Any]:
         metrics["curve"] = trained["curve"]  # the true return per round
     metrics["cell"] = {"id": cell.id, "root": cell.root, "config_hash": job.hash, "team_hash": job.team_hash,
                        "train_s": round(t1 - t0, 2), "evaluate_s": round(t2 - t1, 2), "sgf_version": __version__}
-    write_json(cell.metrics, metrics)
+    write_metrics(cell.dir, metrics)  # scores.json, then metrics.json: the cell is complete
     return metrics
 
 

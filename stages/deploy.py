@@ -1,9 +1,10 @@
 """`sgf deploy` and `sgf deploy check`: an exported (or scripted) policy on a fleet, and the fleet's preflight.
 
 Reads the policy export and the fleet config, picks the backend, runs the control loop, and writes the
-run log (Parquet) and metrics.json into --out once the loop has started (an aborted run is logged too:
-the robots moved). Whatever happens the robots get zero commands before the process exits; SIGTERM
-and Ctrl-C end the run the same way (exit 143 / 130), a fault or e-stop exits 2 with its reason.
+run log (Parquet), metrics.json and scores.json (its numbers alone, for DVC) into --out once the loop has
+started (an aborted run is logged too: the robots moved). Whatever happens the robots get zero commands
+before the process exits; SIGTERM and Ctrl-C end the run the same way (exit 143 / 130), a fault or e-stop
+exits 2 with its reason.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from sgf_cli.deploy.runner import PolicyMismatch, verify
 from sgf_cli.deploy.simulator import Fault, FleetSim, SimParams, parse_fault
 from sgf_cli.errors import SafetyStop, SgfError
 from sgf_cli.logs import progress
-from stages.io import atomic_dir, claim, write_json
+from stages.io import atomic_dir, claim, write_json, write_metrics
 
 BUILTIN = ("scripted", "random")
 logger = logging.getLogger(__name__)
@@ -242,7 +243,7 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
 
             with atomic_dir(out, force=force) as tmp:
                 pq.write_table(table, tmp / "run.parquet")
-                write_json(tmp / "metrics.json", metrics)
+                write_metrics(tmp, metrics)
             _summary(metrics, out)
     finally:
         signal.signal(signal.SIGTERM, previous)

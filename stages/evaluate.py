@@ -1,8 +1,9 @@
 """`sgf evaluate`: a learned policy's true return beside the expert's and a random policy's, the
 normalised score, and how well the learned reward explains the true one.
 
-OUT: metrics.json (for DVC), reward_landscape.png, returns.png, and with evaluate.clip clip.gif (the learned
-policy beside the expert on the evaluation's first episode; see stages/render.py).
+OUT: metrics.json (the record: numbers, the run's identity and the expert's path), scores.json (its numbers
+alone, what DVC declares as metrics), reward_landscape.png, returns.png, and with evaluate.clip clip.gif
+(the learned policy beside the expert on the evaluation's first episode; see stages/render.py).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import disc_from_payload
 from sgf_cli.marl.mappo import actor_policy
 from sgf_cli.marl.policy import load_policy_file, read_torch_file
-from stages.io import atomic_dir, claim, write_json
+from stages.io import atomic_dir, claim, write_metrics
 from stages.policies import check_task, is_builtin, load_policy
 
 
@@ -152,7 +153,7 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
     bar.update(1)
     bar.set_postfix_str("figures" + (" and clip" if cfg.clip else ""))
     with atomic_dir(out, force=force) as tmp:
-        write_json(tmp / "metrics.json", metrics)
+        write_metrics(tmp, metrics)
         if landscape is not None:
             plot_landscape(tmp / "reward_landscape.png", *landscape, ex_demos.action[row, 0].numpy(),
                            state, task, f"learned reward of agent 0 ({label})")

@@ -13,6 +13,7 @@ import contextlib
 import errno
 import fcntl
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -171,6 +172,36 @@ def finite_json(x: Any) -> Any:
 def write_json(path: str | Path, obj: Any) -> None:
     with atomic_file(path) as tmp:
         tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=_jsonable) + "\n")
+
+
+SCORES = "scores.json"  # beside every metrics.json a DVC stage writes: what dvc.yaml declares as its metrics
+
+
+def scores(metrics: dict[str, Any]) -> dict[str, float | int]:
+    """The numbers of a metrics record, for `dvc metrics show/diff`: every finite int or float, nested keys
+    flattened as 'a.b'. Strings (task, algo, paths, hashes), booleans, lists (curves, events), None and NaN
+    stay in metrics.json only, the full record that sgf report, sgf study and the sweep read."""
+    out: dict[str, float | int] = {}
+
+    def walk(x: Any, key: str) -> None:
+        if isinstance(x, dict):
+            for k, v in x.items():
+                walk(v, f"{key}.{k}" if key else str(k))
+        elif getattr(x, "ndim", None) == 0 and hasattr(x, "item"):  # a numpy or torch scalar
+            walk(x.item(), key)
+        elif isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x):
+            out[key] = x
+
+    walk(metrics, "")
+    return dict(sorted(out.items()))
+
+
+def write_metrics(folder: str | Path, metrics: dict[str, Any]) -> None:
+    """FOLDER/scores.json (the numbers, see `scores`), then FOLDER/metrics.json (the full record): a reader
+    that takes metrics.json as the sign of a complete output finds its scores beside it."""
+    folder = Path(folder)
+    write_json(folder / SCORES, scores(metrics))
+    write_json(folder / "metrics.json", metrics)
 
 
 def _jsonable(x: Any) -> Any:

@@ -4,7 +4,8 @@ The run works in DIR.partial (checkpoints every few rounds, so a killed run resu
 and becomes DIR only when complete: a failed run never clobbers an earlier DIR.
 
 DIR: policy.pt (the generator's policy, the format every stage reads), disc.pt (the discriminator),
-train.json (what was trained on what), metrics.json, learning_curve.png, dvclive/.
+train.json (what was trained on what), metrics.json and scores.json (its numbers alone, for DVC),
+learning_curve.png, dvclive/.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from sgf_cli.logs import progress
 from sgf_cli.marl.bc import BcConfig, behaviour_clone
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.marl.policy import GaussianActor, read_torch_file, save_policy, write_torch_file
-from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_json
+from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_metrics
 from stages.tracking import Tracker, curve, final_return, plot_curves
 
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
@@ -161,7 +162,7 @@ def _clone(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, force: b
     with atomic_dir(out, force=force) as tmp:
         save_policy(tmp / "policy.pt", actor, task, meta)
         _write_info(tmp, task, cfg, identity, demos_info)
-        write_json(tmp / "metrics.json", summary)
+        write_metrics(tmp, summary)
     typer.echo(f"wrote {out}: behaviour cloning on {demos_info['rows']} demo rows in {summary['seconds']:.1f} s, "
                f"fit MSE {fit['bc_mse']:.4f}")
     return summary
@@ -264,7 +265,7 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
     save_policy(work / "policy.pt", trainer.mappo.actor, task, meta)
     write_torch_file(disc_payload(trainer.disc), work / "disc.pt")
     _write_info(work, task, cfg, identity, demos_info)
-    write_json(work / "metrics.json", summary)
+    write_metrics(work, summary)
     plot_curves(hist, work / "learning_curve.png", title=f"{cfg.algo} {variant_of(cfg)} M={cfg.n_demos}",
                 panels=(("true_return", "true return (logged, not trained on)"),
                         ("disc_acc_expert", "disc. accuracy: expert"), ("disc_acc_generated", "disc. accuracy: gen."),

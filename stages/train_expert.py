@@ -4,6 +4,7 @@ Outputs in DIR (written as a whole: a failed run leaves an earlier DIR untouched
   policy.pt            the actor (sgf_cli.marl.policy format); or expert.json for a scripted expert
   checkpoint.pt        everything to resume or extend the run
   metrics.json         final evaluation beside the scripted and random policies
+  scores.json          its numbers alone (what `dvc metrics show` reads; stages.io.scores)
   learning_curve.png   training return per iteration, with the scripted and random levels
   dvclive/             per-iteration metrics (return, losses, entropy, steps/s)
   config.json          the task and the train_expert parameters
@@ -35,7 +36,7 @@ from sgf_cli.logs import progress
 from sgf_cli.marl import Mappo, MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from sgf_cli.marl.pretrain import ImitationConfig, imitate
-from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_json
+from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_json, write_metrics
 from stages.policies import SCRIPTED_KIND
 from stages.tracking import Tracker
 
@@ -107,7 +108,7 @@ def _scripted(task: Task, cfg: TrainExpertConfig, out: Path, force: bool) -> dic
     with atomic_dir(out, force=force) as tmp:
         write_json(tmp / "expert.json", {"kind": SCRIPTED_KIND, "task": {"name": task.name, **task.params()},
                                          "sgf_version": __version__})
-        write_json(tmp / "metrics.json", metrics)
+        write_metrics(tmp, metrics)
         write_json(tmp / "config.json", _config_json(task, cfg))
     _echo_summary(task, metrics, out)
     return metrics
@@ -145,7 +146,7 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
                      "seed": cfg.seed, "sgf_version": __version__, "eval": metrics["eval"]["mappo"]}
         with atomic_file(work / "policy.pt") as tmp:
             save_policy(tmp, trainer.actor, task, save_meta)
-        write_json(work / "metrics.json", metrics)
+        write_metrics(work, metrics)
         _learning_curve(trainer.history, metrics, work / "learning_curve.png", task)
     finally:
         live.close()

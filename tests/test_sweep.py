@@ -68,6 +68,7 @@ def test_sweep_failures_reruns_and_ray_alike(tmp_path, monkeypatch):
     assert "2 run, 0 already complete, 1 failed" in res.output  # the team and the good cell
     half, done = GOOD
     assert (project / done.metrics).is_file() and (project / done.model / "policy.pt").is_file()
+    assert (project / done.scores).is_file()  # what dvc.yaml declares as the cell's metrics
     assert not (project / BAD.metrics).exists()
     assert "Traceback" in (project / "data/grid/logs" / f"{BAD.id}.log").read_text()
 
@@ -107,6 +108,7 @@ def _ray_writes_what_local_wrote(project: Path, other: Path, monkeypatch) -> Non
     assert sorted(res.done) == sorted(f"cell data/grid/cells/{c.id}" for c in GOOD) and not res.failed
     for c in GOOD:
         assert _metrics(other, c) == _metrics(project, c)
+        assert (other / c.scores).is_file()  # the archive brought it back too
         mine, theirs = (torch.load(p / c.model / "policy.pt", weights_only=False) for p in (other, project))
         a, b = _tensors(mine), _tensors(theirs)
         assert a.keys() == b.keys() and all(torch.allclose(torch.tensor(a[k]), torch.tensor(b[k]), atol=1e-6)

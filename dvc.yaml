@@ -1,93 +1,37 @@
 # The pipeline as a DAG (design: Stages and params): `dvc repro` runs what changed, `dvc exp run -S train.n_demos=300` tries
 # a change, `dvc metrics show|diff` and `dvc plots show` read the results. Every stage runs the `sgf` command
 # a user would run at the shell, with params.yaml; each lists exactly the params keys it reads, so changing
-# train.n_demos reruns train and what follows it, and nothing before.
+# train.n_demos reruns train and what follows it, and nothing before; and the code it runs (below).
 #
-#   train_expert -> collect -> augment -> train -> evaluate -> export -> deploy     (one run: the params)
-#   grid_expert@T-N -> grid_collect@T-N -> grid_augment@T-N -> grid@CELL -> report  (the small default grid)
+#   grid_expert@T-N -> grid_collect@T-N -> grid_augment@T-N -> grid@CELL ------------------> report
+#                                                          \-> train -> export -> deploy --/
+#                                                                   \-> evaluate
 #   paper_* (the paper's full grid: only while paper.extent is [full])  -> paper_report@full
 #
+# A team (task T, N agents) is an expert, its demos and their D4 images, made once under data/grid/teams.
 # A grid cell (sgf cell) is task T, N agents, M demos, algo, variant, seed: it trains on its team's demos
 # (augmented for the variants normal and sad) and evaluates; `sgf sweep` runs the same cells in parallel
 # and writes the same outputs (`dvc commit` then records them here).
+#
+# The one run (train, evaluate, export, deploy) is a separate example: the train section's own run, trained on
+# the grid's team of task.name x task.n_agents (so the task section must name one of grid.tasks x
+# grid.agents), whose policy is exported, deployed and put in the report's robot table. It is what `dvc exp
+# run -S train.n_demos=...` changes: the grid's cells set algo, SGDA, SAD, M and the seed themselves, so no
+# cell follows those keys. At the shipped params it is the same point as grid@rendezvous-5-100-ma-airl-sad-0
+# (one cell's training again, the price of keeping the example's keys its own); experts and demos are never
+# made twice.
+#
+# Code deps: the stage's module (stages/X.py) and the library code its results come from, by package. Not
+# listed, as they do not change what a stage computes: the CLI (sgf_cli/cli.py: options to the stage), the
+# params' parsing (sgf_cli/config.py: the values are the params above), logging, sgf_cli/errors.py,
+# sgf_cli/task_names.py and stages/io.py (how outputs are written). A change to any listed path reruns the
+# stage, so edit a shared package (sgf_cli/envs, sgf_cli/marl) knowing it reruns the grid.
+#
+# Metrics: every stage's metrics.json is its full record (identity, paths, hashes, curves: what sgf report,
+# sgf study and the sweep read) inside its output; beside it scores.json holds only its finite numbers
+# (stages.io.scores), which is what `dvc metrics show|diff` reads.
 
 stages:
-  # --- one run ------------------------------------------------------------------------------------
-  train_expert:
-    cmd: sgf train-expert --params params.yaml --out data/expert
-    params:
-      - task
-      - train_expert
-    outs:
-      - data/expert
-
-  collect:
-    cmd: sgf collect --params params.yaml --expert data/expert --out data/demos.parquet
-    deps:
-      - data/expert
-    params:
-      - task
-      - collect.episodes
-      - collect.seed
-      - collect.deterministic
-      - collect.with_obs
-      - collect.num_envs
-    outs:
-      - data/demos.parquet
-
-  augment:
-    cmd: sgf augment --params params.yaml --in data/demos.parquet --out data/demos_aug.parquet
-    deps:
-      - data/demos.parquet
-    params:
-      - augment
-    outs:
-      - data/demos_aug.parquet
-
-  train:
-    # With SGDA (train.sgda) the augmented demos, without it the original ones.
-    cmd: >-
-      sgf train --params params.yaml --out data/model
-      --demos $(test "${train.sgda}" = true && echo data/demos_aug.parquet || echo data/demos.parquet)
-    deps:
-      - data/demos.parquet
-      - data/demos_aug.parquet
-    params:
-      - task
-      - train
-    outs:
-      - data/model
-
-  evaluate:
-    cmd: sgf evaluate --params params.yaml --model data/model --out data/eval
-    deps:
-      - data/model
-      - data/expert  # the expert the demos came from, beside the learned policy
-    params:
-      - task
-      - evaluate
-    outs:
-      - data/eval
-
-  export:
-    cmd: sgf export --params params.yaml --policy data/model --out data/export
-    deps:
-      - data/model
-    params:
-      - export
-    outs:
-      - data/export
-
-  deploy:
-    cmd: sgf deploy --params params.yaml --policy data/export --out data/deploy
-    deps:
-      - data/export
-    params:
-      - task
-      - deploy
-    outs:
-      - data/deploy
-
   # --- the small default grid (params: grid) ---------------------------------------------------------
   grid_expert: &team_expert
     vars:
@@ -97,6 +41,14 @@ stages:
       agents: ${grid.agents}
     cmd: sgf train-expert --params params.yaml --task ${item.task} --n-agents ${item.agents}
       --out ${root}/teams/${item.task}-n${item.agents}/expert
+    deps:
+      - stages/train_expert.py
+      - stages/policies.py
+      - stages/tracking.py
+      - sgf_cli/marl
+      - sgf_cli/envs
+      - sgf_cli/symmetry
+      - sgf_cli/evaluation/rollout.py
     params:
       - task.params
       - train_expert
@@ -114,6 +66,13 @@ stages:
       --out ${root}/teams/${item.task}-n${item.agents}/demos.parquet
     deps:
       - ${root}/teams/${item.task}-n${item.agents}/expert
+      - stages/collect.py
+      - stages/policies.py
+      - sgf_cli/data
+      - sgf_cli/marl
+      - sgf_cli/envs
+      - sgf_cli/symmetry
+      - sgf_cli/evaluation/rollout.py
     params:
       - task.params
       - collect.episodes
@@ -135,6 +94,11 @@ stages:
       --out ${root}/teams/${item.task}-n${item.agents}/demos_aug.parquet
     deps:
       - ${root}/teams/${item.task}-n${item.agents}/demos.parquet
+      - stages/augment.py
+      - sgf_cli/data
+      - sgf_cli/envs
+      - sgf_cli/symmetry
+      - sgf_cli/evaluation/rollout.py  # sgf_cli.data imports it
     params:
       - task.params
       - augment
@@ -157,6 +121,19 @@ stages:
       - ${root}/teams/${item.task}-n${item.agents}/expert
       - ${root}/teams/${item.task}-n${item.agents}/demos.parquet
       - ${root}/teams/${item.task}-n${item.agents}/demos_aug.parquet
+      - stages/cell.py  # sgf train, then sgf evaluate: the code of both
+      - stages/train.py
+      - stages/tracking.py
+      - stages/evaluate.py
+      - stages/policies.py
+      - stages/render.py
+      - sgf_cli/irl
+      - sgf_cli/marl
+      - sgf_cli/data
+      - sgf_cli/envs
+      - sgf_cli/symmetry
+      - sgf_cli/evaluation
+      - sgf_cli/methods.py
     params:  # the train section less what the cell sets (algo, sgda, sad, n_demos, seed): the per-cell budget
       - task.params
       - train.demo_unit
@@ -183,19 +160,102 @@ stages:
       - train.bc_lr
       - train.bc_warm_start
       - train.device
+      - train.retrain_reward  # a cell does not retrain, but the value is part of its config_hash (sgf sweep)
       - train.checkpoint_every
       - evaluate
     outs:
       - ${root}/cells/${item.task}-n${item.agents}-m${item.demos}-${item.algo}-${item.variant}-s${item.seed}/model
       - ${root}/cells/${item.task}-n${item.agents}-m${item.demos}-${item.algo}-${item.variant}-s${item.seed}/eval
-    metrics:
       - ${root}/cells/${item.task}-n${item.agents}-m${item.demos}-${item.algo}-${item.variant}-s${item.seed}/metrics.json
+    metrics:
+      - ${root}/cells/${item.task}-n${item.agents}-m${item.demos}-${item.algo}-${item.variant}-s${item.seed}/scores.json
+
+  # --- the one run of the params (on the grid's team of task.name x task.n_agents) ----------------------
+  train:
+    # With SGDA (train.sgda) the augmented demos, without it the original ones.
+    cmd: >-
+      sgf train --params params.yaml --out data/model
+      --demos data/grid/teams/${task.name}-n${task.n_agents}/$(test "${train.sgda}" = true && echo demos_aug.parquet || echo demos.parquet)
+    deps:
+      - data/grid/teams/${task.name}-n${task.n_agents}/demos.parquet
+      - data/grid/teams/${task.name}-n${task.n_agents}/demos_aug.parquet
+      - stages/train.py
+      - stages/tracking.py
+      - sgf_cli/irl
+      - sgf_cli/marl
+      - sgf_cli/data
+      - sgf_cli/envs
+      - sgf_cli/symmetry
+      - sgf_cli/evaluation/rollout.py
+      - sgf_cli/methods.py
+    params:
+      - task
+      - train
+    outs:
+      - data/model
+
+  evaluate:
+    cmd: sgf evaluate --params params.yaml --model data/model --out data/eval
+    deps:
+      - data/model
+      - data/grid/teams/${task.name}-n${task.n_agents}/expert  # the expert the demos came from, beside the learned policy
+      - stages/evaluate.py
+      - stages/policies.py
+      - stages/render.py
+      - sgf_cli/evaluation
+      - sgf_cli/irl
+      - sgf_cli/marl
+      - sgf_cli/data
+      - sgf_cli/envs
+      - sgf_cli/symmetry
+      - sgf_cli/methods.py
+    params:
+      - task
+      - evaluate
+    outs:
+      - data/eval
+
+  export:
+    cmd: sgf export --params params.yaml --policy data/model --out data/export
+    deps:
+      - data/model
+      - stages/export.py
+      - stages/policies.py
+      - sgf_cli/deploy
+      - sgf_cli/marl
+      - sgf_cli/data
+      - sgf_cli/envs
+      - sgf_cli/symmetry
+      - sgf_cli/evaluation/rollout.py
+    params:
+      - export
+    outs:
+      - data/export
+
+  deploy:
+    cmd: sgf deploy --params params.yaml --policy data/export --out data/deploy
+    deps:
+      - data/export
+      - stages/deploy.py
+      - sgf_cli/deploy
+      - sgf_cli/envs
+      - sgf_cli/symmetry
+      - sgf_cli/resources/limo5.yaml  # deploy.config: limo5
+    params:
+      - task
+      - deploy
+    outs:
+      - data/deploy
 
   report:
     cmd: sgf report --params params.yaml data/grid/cells data/deploy --out data/report
     deps:
       - data/grid/cells
       - data/deploy
+      - stages/report.py
+      - sgf_cli/evaluation
+      - sgf_cli/methods.py
+      - sgf_cli/resources/paper_results.csv
     params:
       - report
     outs:
@@ -314,24 +374,29 @@ stages:
     deps:
       - data/paper/cells
       - data/deploy
+      - stages/report.py
+      - sgf_cli/evaluation
+      - sgf_cli/methods.py
+      - sgf_cli/resources/paper_results.csv
     params:
       - report
     outs:
       - data/paper/report
 
-# Results and curves for `dvc metrics show/diff` and `dvc plots show` (files inside the stages' outputs).
+# Results and curves for `dvc metrics show/diff` and `dvc plots show` (files inside the stages' outputs): the
+# one run's team expert, model, evaluation and deploy (each grid cell declares its own scores.json above).
 metrics:
-  - data/expert/metrics.json
-  - data/model/metrics.json
-  - data/eval/metrics.json
-  - data/deploy/metrics.json
+  - data/grid/teams/${task.name}-n${task.n_agents}/expert/scores.json
+  - data/model/scores.json
+  - data/eval/scores.json
+  - data/deploy/scores.json
 
 plots:
-  - data/expert/dvclive/plots/metrics:
+  - data/grid/teams/${task.name}-n${task.n_agents}/expert/dvclive/plots/metrics:
       x: step
   - data/model/dvclive/plots/metrics:
       x: step
-  - data/expert/learning_curve.png
+  - data/grid/teams/${task.name}-n${task.n_agents}/expert/learning_curve.png
   - data/model/learning_curve.png
   - data/eval/reward_landscape.png
   - data/eval/returns.png

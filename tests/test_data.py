@@ -290,6 +290,27 @@ def test_changed_content_fails_its_checksum(demo_file, tmp_path):
     assert len(read_demos(path, task)) == len(d)  # the original still reads
 
 
+@pytest.mark.parametrize("record", [{"block": 0}, {"block": -4}, {"block": True}, {"block": "4096"},
+                                    {"block": 2.5}, {"block": None}, {}, [4096]])
+def test_a_malformed_checksum_block_size_is_one_line(demo_file, tmp_path, record):
+    """The reader hashes in the block size the file records, so that value must be a positive integer:
+    anything else is refused in one line, not a traceback (or, for 0, a loop that never ends)."""
+    from sgf_cli.data.parquet import CHECKSUM_KEY
+
+    task, _, path = demo_file
+    check = json.loads(pq.ParquetFile(path).metadata.metadata[CHECKSUM_KEY])
+    if isinstance(record, dict):
+        record = {**check, **record} if record else {"sha256": check["sha256"]}
+    bad = tmp_path / "bad_block.parquet"
+    table = pq.read_table(path)
+    with pq.ParquetWriter(bad, table.schema) as w:
+        w.write_table(table)
+        w.add_key_value_metadata({CHECKSUM_KEY: json.dumps(record)})
+    with pytest.raises(SgfError, match=r"malformed content checksum: its block size is .*, expected a "
+                                       r"positive integer$"):
+        read_demos(bad, task)
+
+
 def test_flipped_bytes_in_a_data_page_are_caught(tmp_path):
     """The issue's probe: bytes flipped inside a data page. Whether the decoder notices or not, the read fails."""
     task = small("rendezvous", n=4)

@@ -268,13 +268,10 @@ def test_task_constants_coerce_and_name_the_key(name, key, default, data):
         assert str(e.value).startswith(f"task.{key}: "), str(e.value)
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError, reason="known, not fixed: get_task converts an int "
-                   "beyond the float range with float(), which raises OverflowError, not TaskParamError")
-def test_known_task_constant_beyond_the_float_range():
-    """The same overflow as _coerce's (fixed there), in the registry: task.params: {arena: 1e400 spelled
-    as an int} reaches make_task, which catches only TaskParamError. The fix belongs in
-    sgf_cli/envs/registry.py, a DVC dependency of every stage, so it is left to a change that reruns the
-    pipeline anyway; when made, this XPASSes."""
+def test_task_constant_beyond_the_float_range():
+    """The same overflow as _coerce's, in the registry: task.params: {arena: 1e400 spelled as an int}
+    reached make_task as OverflowError (it catches only TaskParamError). get_task now reads it as inf,
+    as _coerce does, and the task refuses it by name."""
     name, key = next((n, k) for n, k, d in TASK_KEYS if isinstance(d, float))
     with pytest.raises(SgfError, match=f"^task.{key}: "):
         make_task(TaskConfig(name=name, n_agents=3, params={key: 10**400}))

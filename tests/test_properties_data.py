@@ -132,15 +132,11 @@ def test_selection_is_exactly_the_files_first_rows(case, data):
             read(path, task, block, **{which: bad})
 
 
-@pytest.mark.xfail(strict=True, raises=SgfError, reason="known, not fixed: the reader takes the file's "
-                   "checksum block size for where to stop but hashes in this sgf's CHECK_BLOCK")
-def test_known_reader_ignores_the_files_block_size():
+def test_reader_hashes_in_the_files_block_size():
     """What the property found when the writer's block size was generated and the reader's was not: the
-    checksum record holds {"block": B, "sha256": [...]}, and _read_prefix reads to a multiple of B, but its
-    _Blocks() digests blocks of the module's CHECK_BLOCK, so a file written with another block size (an
-    older or newer sgf) is called corrupt. Unreachable while CHECK_BLOCK never changes; the fix (_Blocks
-    taking the file's block size) touches sgf_cli/data, a DVC dependency of the pipeline's stages, so it is
-    left to a deliberate change. When it is fixed this XPASSes."""
+    checksum record holds {"block": B, "sha256": [...]}, and _read_prefix read to a multiple of B but
+    digested blocks of the module's CHECK_BLOCK, so a file written with another block size (an older or
+    newer sgf) was called corrupt. The reader now hashes in the file's B."""
     task = small_task(TASK_NAMES[0], 2)
     demos = make_demos(task, [3, 2], [0, 0], False, seed=0)
     with tempfile.TemporaryDirectory() as tmp:

@@ -83,9 +83,8 @@ def test_the_square_groups_act_exactly_in_float32(layout, n):
 
 
 @props(40)
-@given(layouts().filter(lambda lay: lay.dim > 0), st.integers(1, 8), st.data())
+@given(layouts(), st.integers(1, 8), st.data())
 def test_transform_composes_and_accepts_one_element_per_sample(layout, n, data):
-    """(dim 0 is left out: see test_known_empty_layout_per_sample_transform.)"""
     group = dihedral(n)
     rows = data.draw(st.integers(1, 6))
     x = torch.randn(rows, 3, layout.dim, dtype=torch.float64, generator=torch.Generator().manual_seed(rows))
@@ -101,14 +100,10 @@ def test_transform_composes_and_accepts_one_element_per_sample(layout, n, data):
     torch.testing.assert_close(back, x, rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="known, not fixed: Layout.transform with one "
-                   "element per sample reshapes with -1, which torch refuses for a layout of dim 0")
-def test_known_empty_layout_per_sample_transform():
+def test_empty_layout_per_sample_transform():
     """What the property found: a Layout may have no features or only count-0 ones (Feature allows count 0),
-    and transform with one element index works on it, but with a tensor of indices it raises. No task
-    declares an empty layout, so nothing reaches it; the fix (x.reshape(gi.shape[0], x.shape[-1]) in
-    Layout.transform) touches sgf_cli/symmetry, a DVC dependency of every stage, so it is left to a change
-    that reruns the pipeline anyway. When it is fixed this XPASSes: drop the xfail and the filter above."""
+    and transform with one element index worked on it, but with a tensor of indices it raised (a reshape
+    with -1, which torch cannot infer for a last axis of 0). It now reshapes with the row count."""
     layout, group = Layout(()), dihedral(4)
     x = torch.zeros(3, 0)
     assert layout.transform(x, group, 1).shape == (3, 0)

@@ -108,9 +108,11 @@ def _check_finite(name: str, x: torch.Tensor) -> None:
 
 
 class _Blocks:
-    """Digests of consecutive CHECK_BLOCK-row blocks of a table fed in order, however it is batched."""
+    """Digests of consecutive `block`-row blocks (CHECK_BLOCK unless told) of a table fed in order, however
+    it is batched."""
 
-    def __init__(self) -> None:
+    def __init__(self, block: int | None = None) -> None:
+        self.block = CHECK_BLOCK if block is None else block  # read when made, not when defined
         self.digests: list[str] = []
         self._h: dict[str, Any] | None = None
         self._n = 0
@@ -121,7 +123,7 @@ class _Blocks:
         while start < table.num_rows:
             if self._h is None:
                 self._h = {n: hashlib.sha256() for n in cols}
-            take = min(CHECK_BLOCK - self._n, table.num_rows - start)
+            take = min(self.block - self._n, table.num_rows - start)
             for n, x in cols.items():
                 seg = x[start:start + take]
                 if seg.dtype == object:  # strings: their text, not the pointers
@@ -130,7 +132,7 @@ class _Blocks:
                     self._h[n].update(np.ascontiguousarray(seg).tobytes())
             self._n += take
             start += take
-            if self._n == CHECK_BLOCK:
+            if self._n == self.block:
                 self._seal()
 
     def _seal(self) -> None:
@@ -172,7 +174,7 @@ class DemoWriter:
     def close(self) -> None:
         if self._writer is None:
             raise SgfError("demos: nothing was written")
-        check = {"block": CHECK_BLOCK, "sha256": self._blocks.finish()}
+        check = {"block": self._blocks.block, "sha256": self._blocks.finish()}
         self._writer.add_key_value_metadata({CHECKSUM_KEY: json.dumps(check)})
         self._writer.close()
         if self.rows != self.meta.rows:
@@ -317,7 +319,11 @@ def _read_prefix(pf: pq.ParquetFile, stop: int, path: str | Path) -> pa.Table:
     check = json.loads(raw) if raw else None  # files written before the checksum have none
     end = stop
     if check:
-        block = int(check["block"])
+        # The file's own block size, whatever this sgf's CHECK_BLOCK is: the digests are of its blocks.
+        block = check.get("block") if isinstance(check, dict) else None
+        if isinstance(block, bool) or not isinstance(block, int) or block < 1:
+            raise SgfError(f"demos: {path} has a malformed content checksum: its block size is {block!r}, "
+                           f"expected a positive integer")
         end = min(pf.metadata.num_rows, -(-stop // block) * block)
     batches, rows = [], 0
     try:
@@ -330,14 +336,14 @@ def _read_prefix(pf: pq.ParquetFile, stop: int, path: str | Path) -> pa.Table:
         raise SgfError(f"demos: {path} is corrupt ({_first_line(e)})") from None
     table = pa.Table.from_batches(batches, schema=pf.schema_arrow)
     if check:
-        blocks = _Blocks()
+        blocks = _Blocks(block)
         blocks.add(table)
-        got, want = blocks.finish(), check["sha256"][: -(-end // int(check["block"])) if end else 0]
+        got, want = blocks.finish(), check["sha256"][: -(-end // block) if end else 0]
         bad = next((i for i, (a, b) in enumerate(zip(got, want, strict=False)) if a != b), None)
         if bad is not None or len(got) != len(want):
-            first = (bad if bad is not None else min(len(got), len(want))) * int(check["block"])
+            first = (bad if bad is not None else min(len(got), len(want))) * block
             raise SgfError(f"demos: {path} is corrupt: its content checksum fails at rows {first}-"
-                           f"{first + int(check['block']) - 1} (the file changed after it was written)")
+                           f"{first + block - 1} (the file changed after it was written)")
     return table.slice(0, stop)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 from sgf_cli.envs.base import Task, TaskParamError
@@ -31,7 +32,10 @@ def get_task(name: str, **params: Any) -> Task:
             elif not isinstance(params[key], int) or isinstance(params[key], bool):
                 raise TaskParamError(f"{key}: expected an integer for {name}, got {value!r}")
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
-            params[key] = float(value)
+            try:
+                params[key] = float(value)
+            except OverflowError:  # an int beyond the float range: inf, as config._coerce reads it, which
+                params[key] = math.inf  # Task.__post_init__ then refuses by name unless the key may be infinite
         else:
             raise TaskParamError(f"{key}: expected a number for {name}, got {value!r}")
     return cls(**params)

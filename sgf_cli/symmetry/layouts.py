@@ -65,7 +65,7 @@ class Layout:
         gi = g.reshape(g.shape + (1,) * (len(lead) - g.dim())).expand(lead).reshape(-1)
         # One matmul per element over its own rows: every image of every row would be |G| times the work,
         # and gathering a [D, D] matrix per row costs |rows| * D^2 memory traffic (10x slower).
-        flat = x.reshape(-1, x.shape[-1])
+        flat = x.reshape(gi.shape[0], x.shape[-1])  # the row count, not -1: torch cannot infer it when D = 0
         out = torch.empty_like(flat)
         for k in torch.unique(gi).tolist():
             rows = (gi == k).nonzero().squeeze(1)

@@ -119,14 +119,17 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
     ex_demos, _ = collect(task, load_policy(expert_spec, task, seed=s2), k, s2, {})
     ot_demos = [collect(task, p, k, s2 + i + 1, {})[0] for i, p in enumerate((rand_pol, learned_pol))]
     ex_true, ot_true = ex_demos.reward, torch.cat([d.reward for d in ot_demos])
+    levels = dict.fromkeys(("expert", "random", "policy"), math.nan)
     if disc is None:
         c_ex = c_ot = both = Correlation(math.nan, math.nan, 0)
     else:
         with torch.no_grad():
             r_ex = disc.recovered_reward(TransitionBatch.from_demos(ex_demos, task))
-            r_ot = disc.recovered_reward(TransitionBatch.cat([TransitionBatch.from_demos(d, task) for d in ot_demos]))
+            r_rand, r_pol = (disc.recovered_reward(TransitionBatch.from_demos(d, task)) for d in ot_demos)
+        r_ot = torch.cat([r_rand, r_pol])
         c_ex, c_ot = correlation(r_ex, ex_true), correlation(r_ot, ot_true)
         both = correlation(torch.cat([r_ex, r_ot]), torch.cat([ex_true, ot_true]))
+        levels = {"expert": float(r_ex.mean()), "random": float(r_rand.mean()), "policy": float(r_pol.mean())}
 
     metrics = {
         "task": task.name, "n_agents": task.n_agents, "algo": info.get("algo"), "variant": info.get("variant"),
@@ -140,6 +143,10 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
         "reward_pearson_expert": c_ex.pearson, "reward_spearman_expert": c_ex.spearman,
         "reward_pearson_other": c_ot.pearson, "reward_spearman_other": c_ot.spearman,
         "reward_pearson_all": both.pearson, "reward_spearman_all": both.spearman,
+        # The learned reward per agent-step on each policy's transitions: a policy trained on it (sgf retrain)
+        # that beats the expert here but not on the true return found a flaw in the reward; one below the
+        # expert here too did not optimise it.
+        **{f"learned_reward_{k}": v for k, v in levels.items()},
     }
     if task.name == "pursuit":
         metrics.update(capture_rate=learned["terminated_rate"], expert_capture_rate=expert["terminated_rate"],

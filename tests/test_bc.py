@@ -37,7 +37,7 @@ def test_bc_run_is_scored_and_learns_no_reward(demos, tmp_path):  # noqa: F811
     assert res["variant"] == "normal" and res["rounds_used"] == 0 and res["bc_samples"] == 60 * 8 * 3
     assert (out / "policy.pt").is_file() and not (out / "disc.pt").exists()
     m = evaluate.run(None, EvaluateConfig(episodes=8, recovery_episodes=1), out, tmp_path / "eval")
-    assert m["algo"] == "bc" and math.isnan(m["reward_pearson_expert"])
+    assert m["algo"] == "bc" and math.isnan(m["reward_pearson_expert"]) and math.isnan(m["learned_reward_policy"])
     assert not (tmp_path / "eval" / "reward_landscape.png").exists()
     assert m["normalized_score"] > 0.8  # rendezvous' PD law is smooth: 60 transitions teach it (0.946 measured)
 

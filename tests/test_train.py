@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -51,6 +52,8 @@ def test_train_then_evaluate_writes_the_artefacts(demos, tmp_path):
     expect = (m["return_mean"] - m["random_return"]) / (m["expert_return"] - m["random_return"])
     assert m["normalized_score"] == pytest.approx(expect)
     assert m["algo"] == "ma-airl" and m["variant"] == "sad" and m["demos"] == 60
+    levels = [m[f"learned_reward_{k}"] for k in ("expert", "random", "policy")]  # the reward on each policy
+    assert all(math.isfinite(v) for v in levels) and len(set(levels)) == 3
     assert (tmp_path / "eval" / "reward_landscape.png").stat().st_size > 1000
     on_disk = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     assert on_disk["return_mean"] == pytest.approx(m["return_mean"])

@@ -135,7 +135,7 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
         "task": task.name, "n_agents": task.n_agents, "algo": info.get("algo"), "variant": info.get("variant"),
         "demos": info.get("demos"), "demo_unit": info.get("demo_unit"), "seed": info.get("seed"),
         "policy": "retrained" if info.get("retrained_from") else "adversarial",
-        "episodes": cfg.episodes, "expert": expert_spec,
+        "episodes": cfg.episodes, "eval_seed": cfg.seed, "expert": expert_spec,
         "return_mean": learned["return_mean"], "return_std": learned["return_std"],
         "expert_return": expert["return_mean"], "expert_return_std": expert["return_std"],
         "random_return": rand["return_mean"], "random_return_std": rand["return_std"],

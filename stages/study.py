@@ -21,15 +21,24 @@ from stages.io import atomic_dir, claim, finite_json
 from stages.report import find_metrics, paper_text
 
 
-def remake(cfg: StudyConfig, out: Path) -> str:
-    """The commands that remake the page: the study's keys that differ from params.yaml's defaults as --set."""
+def remake(cfg: StudyConfig, inputs: list[Path], out: Path, runs: list[dict[str, Any]]) -> str:
+    """The commands that remake the page: the study's keys that differ from params.yaml's defaults as --set,
+    the root its cells are under, and the evaluation seed they were scored with (where their metrics say)."""
     import dataclasses
+
+    from sgf_cli.config import EvaluateConfig
 
     base = StudyConfig()
     sets = "".join(f" --set 'study.{f.name}={json.dumps(getattr(cfg, f.name))}'" for f in dataclasses.fields(cfg)
-                   if f.name != "extent" and getattr(cfg, f.name) != getattr(base, f.name))
-    return (f"sgf sweep --study{sets}   # runs what is missing; complete cells are skipped\n"
-            f"sgf study{sets} --out {out}")
+                   if f.name not in ("extent", "root") and getattr(cfg, f.name) != getattr(base, f.name))
+    root = str(inputs[0]) if len(inputs) == 1 else cfg.root
+    sweep_sets = sets + (f" --set study.root={root}" if root != base.root else "")
+    seeds = {m.get("eval_seed") for m in runs}
+    if len(seeds) == 1 and None not in seeds and seeds != {EvaluateConfig().seed}:
+        sweep_sets += f" --set evaluate.seed={seeds.pop()}"
+    where = "" if [str(p) for p in inputs] == [base.root] else " " + " ".join(map(str, inputs))
+    return (f"sgf sweep --study{sweep_sets}   # runs what is missing; complete cells are skipped\n"
+            f"sgf study{where}{sets} --out {out}")
 
 
 def cells(params_file: str | Path | None, sets: list[str] | None) -> list[Cell]:
@@ -98,7 +107,7 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
             fig.savefig(tmp / f"{name}.png", dpi=120)
             plt.close(fig)
             (tmp / f"{name}.md").write_text(st.task_markdown(runs, task, n, fam, f"{name}.png",
-                                                             remake(cfg, out), paper))
+                                                             remake(cfg, inputs, out, runs), paper))
             index.append(f"## [{task}, N = {n}]({name}.md)\n")
             index.append(st.efficiency_table(cs))
             summary["teams"].append({"task": task, "n_agents": n, "methods": [

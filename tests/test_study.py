@@ -35,7 +35,8 @@ def synthetic_study(root: Path, seeds=(0, 1, 2, 3, 4)) -> None:
                 (d / "metrics.json").write_text(json.dumps({
                     "task": "rendezvous", "n_agents": 10, "demos": m, "algo": "ma-airl", "variant": v, "seed": s,
                     "return_mean": -170 + 144 * score, "normalized_score": score, "expert_return": -26.0,
-                    "reward_pearson_expert": 0.7 if v == "sad" else 0.2, "cell": {"train_s": 250.0}}))
+                    "reward_pearson_expert": 0.7 if v == "sad" else 0.2, "cell": {"train_s": 250.0},
+                    "eval_seed": 777}))
 
 
 def test_holm_matches_the_step_down_definition():
@@ -99,6 +100,10 @@ def test_the_study_pages(tmp_path, monkeypatch, capsys):
     methods = {m["variant"]: m for m in data["teams"][0]["methods"]}
     assert methods["sad"]["demos_to_90"] == 300 and methods["none"]["demos_to_90"] == 1000
     assert "S-MA-AIRL" in page and "holds (Δ" in page and "| 3.33 |" in page  # the multiplier 1000 / 300
+    # the remake names the cells' root and the evaluation seed they were scored with
+    assert f"sgf sweep --study --set 'study.confirm={{\"rendezvous\": 100}}' --set study.root={root} --set " \
+           "evaluate.seed=777   #" in page
+    assert f"sgf study {root} --set 'study.confirm={{\"rendezvous\": 100}}' --out {out}" in page
 
 
 def test_few_seeds_are_not_shown(tmp_path):

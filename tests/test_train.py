@@ -51,7 +51,7 @@ def test_train_then_evaluate_writes_the_artefacts(demos, tmp_path):
         assert k in m
     expect = (m["return_mean"] - m["random_return"]) / (m["expert_return"] - m["random_return"])
     assert m["normalized_score"] == pytest.approx(expect)
-    assert m["algo"] == "ma-airl" and m["variant"] == "sad" and m["demos"] == 60
+    assert m["algo"] == "ma-airl" and m["variant"] == "sad" and m["demos"] == 60 and m["eval_seed"] == 12345
     levels = [m[f"learned_reward_{k}"] for k in ("expert", "random", "policy")]  # the reward on each policy
     assert all(math.isfinite(v) for v in levels) and len(set(levels)) == 3
     assert (tmp_path / "eval" / "reward_landscape.png").stat().st_size > 1000

@@ -43,11 +43,11 @@ from sgf_cli.config import (
 )
 from sgf_cli.errors import SgfError
 from sgf_cli.methods import ALGOS, VARIANT_FLAGS, has_variant
+from sgf_cli.task_names import TASK_NAMES
 from stages.io import SCORES, write_json, write_metrics
 
 GRID_ROOT = "data/grid"
 PAPER_ROOT = "data/paper"
-TASK_ORDER = ("rendezvous", "pursuit", "vicsek")
 
 
 
@@ -169,7 +169,7 @@ def paper_cells(paper: PaperConfig, root: str = PAPER_ROOT) -> list[Cell]:
     if not paper.extent:
         return []
     cells = []
-    for t in TASK_ORDER:
+    for t in TASK_NAMES:
         cells += _product(root, [t], paper.main_agents, getattr(paper, f"{t}_demos"), paper.algos,
                           paper.main_variants, paper.seeds)
         cells += _product(root, [t], paper.count_agents, getattr(paper, f"{t}_count_demos"), paper.algos,
@@ -201,7 +201,7 @@ def grid_teams(grid: GridConfig, root: str = GRID_ROOT) -> list[Team]:
 
 
 def paper_teams(paper: PaperConfig, root: str = PAPER_ROOT) -> list[Team]:
-    return [Team(root, t, n) for t in TASK_ORDER for n in paper.agents] if paper.extent else []
+    return [Team(root, t, n) for t in TASK_NAMES for n in paper.agents] if paper.extent else []
 
 
 def expand(params_file: str | Path | None, sets: list[str] | None = None) -> tuple[list[Team], list[Cell]]:

@@ -49,7 +49,7 @@ def _run(task: Task, cfg: CollectConfig, out: Path) -> dict:
     res = result.summary()
     line = (f"wrote {out}: {cfg.episodes} episodes, {len(demos)} transitions of {task.name} N={task.n_agents} "
             f"by {cfg.expert}; return {res['return_mean']:.2f} ± {res['return_std']:.2f}")
-    if task.name == "pursuit":
-        line += f", captured {100 * res['terminated_rate']:.0f}%"
+    if task.termination:
+        line += f", {task.termination} {100 * res['terminated_rate']:.0f}%"
     typer.echo(f"{line}; {time.perf_counter() - t0:.1f} s")
     return {**res, "rows": len(demos), "path": str(out)}

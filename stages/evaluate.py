@@ -148,9 +148,10 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
         # expert here too did not optimise it.
         **{f"learned_reward_{k}": v for k, v in levels.items()},
     }
-    if task.name == "pursuit":
-        metrics.update(capture_rate=learned["terminated_rate"], expert_capture_rate=expert["terminated_rate"],
-                       random_capture_rate=rand["terminated_rate"])
+    if task.termination:  # e.g. capture_rate: the share of episodes that ended so
+        k = task.termination
+        metrics.update({f"{k}_rate": learned["terminated_rate"], f"expert_{k}_rate": expert["terminated_rate"],
+                        f"random_{k}_rate": rand["terminated_rate"]})
 
     # The paper's reward landscape: one agent's learned reward over its actions, at a held-out expert state.
     row = int(min(len(ex_demos) - 1, 10))  # early in an episode, while the agents are still apart

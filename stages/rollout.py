@@ -18,7 +18,7 @@ def run(task_cfg: TaskConfig, policy: str, episodes: int, seed: int) -> dict:
     res = rollout(task, pol, episodes, seed).summary()
     line = (f"{task.name:<10} N={task.n_agents:<3} {policy:<9} return {res['return_mean']:9.2f} "
             f"± {res['return_std']:6.2f} over {episodes} episodes, mean length {res['length_mean']:.0f}")
-    if task.name == "pursuit":
-        line += f", captured {100 * res['terminated_rate']:.0f}%"
+    if task.termination:
+        line += f", {task.termination} {100 * res['terminated_rate']:.0f}%"
     typer.echo(line)
     return res

@@ -42,7 +42,6 @@ from stages.tracking import Tracker
 
 CHECKPOINT_FORMAT = "sgf-train-expert/1"
 EXPERTS = ("auto", "mappo", "scripted")
-DEFAULT_EXPERT = {"vicsek": "scripted"}  # the Vicsek rule is the expert (design: Vicsek); the others train
 # Parameters that may change when a run is resumed: they do not alter what one iteration computes.
 RESUMABLE = {"iterations", "checkpoint_every", "eval_episodes", "eval_seed", "expert", "device"}
 logger = logging.getLogger(__name__)
@@ -66,7 +65,9 @@ def mappo_config(cfg: TrainExpertConfig) -> MappoConfig:
 def which_expert(cfg: TrainExpertConfig, task: Task) -> str:
     if cfg.expert not in EXPERTS:
         raise SgfError(f"train_expert.expert: unknown expert {cfg.expert!r}; choose one of {', '.join(EXPERTS)}")
-    return DEFAULT_EXPERT.get(task.name, "mappo") if cfg.expert == "auto" else cfg.expert
+    if cfg.expert == "auto":
+        return "scripted" if task.expert_is_rule else "mappo"
+    return cfg.expert
 
 
 def warm_start_law(cfg: TrainExpertConfig, task: Task) -> str | None:
@@ -170,7 +171,7 @@ def _warm_start(trainer: Mappo, task: Task, cfg: TrainExpertConfig, law: str) ->
     # What MAPPO starts from, scored as the final policy will be (so the fine-tuning's share is on record).
     start = rollout(task, trainer.policy(deterministic=True), cfg.eval_episodes, seed=cfg.eval_seed).summary()
     logger.info(f"warm start: the imitated actor scores {start['return_mean']:.2f}"
-                + (f" (captured {100 * start['terminated_rate']:.0f}%)" if task.name == "pursuit" else ""))
+                + (f" ({task.termination} {100 * start['terminated_rate']:.0f}%)" if task.termination else ""))
     return {"law": law, **fit, "return_mean": start["return_mean"], "terminated_rate": start["terminated_rate"]}
 
 
@@ -288,9 +289,9 @@ def _metrics(task: Task, cfg: TrainExpertConfig, trainer: Mappo | None, expert: 
         policies[law] = scripted_policy(task, gen, law)
     policies["random"] = random_policy(task, gen)
     ev = {name: rollout(task, pol, cfg.eval_episodes, seed=cfg.eval_seed).summary() for name, pol in policies.items()}
-    if task.name == "pursuit":
+    if task.termination:
         for s in ev.values():
-            s["capture_rate"] = s["terminated_rate"]
+            s[f"{task.termination}_rate"] = s["terminated_rate"]
     best = ev.get("mappo", ev["scripted"])
     spread = ev["scripted"]["return_mean"] - ev["random"]["return_mean"]
     out: dict[str, Any] = {
@@ -299,8 +300,8 @@ def _metrics(task: Task, cfg: TrainExpertConfig, trainer: Mappo | None, expert: 
         "score_vs_scripted": (best["return_mean"] - ev["random"]["return_mean"]) / spread if spread else math.nan,
         "eval": ev, "eval_episodes": cfg.eval_episodes, "eval_seed": cfg.eval_seed,
     }
-    if task.name == "pursuit":
-        out["capture_rate"] = best["capture_rate"]
+    if task.termination:
+        out[f"{task.termination}_rate"] = best[f"{task.termination}_rate"]
     if trainer is not None:
         wall = sum(h.get("collect_s", 0.0) + h.get("update_s", 0.0) for h in trainer.history)
         out.update(iterations=trainer.iteration, env_steps=trainer.env_steps, train_wall_s=wall,
@@ -319,8 +320,8 @@ def _echo_summary(task: Task, metrics: dict, out: Path) -> None:
     parts = []
     for name, s in ev.items():
         part = f"{name} {s['return_mean']:.2f} ± {s['return_std']:.2f}"
-        if task.name == "pursuit":
-            part += f" (captured {100 * s['capture_rate']:.0f}%)"
+        if task.termination:
+            part += f" ({task.termination} {100 * s['terminated_rate']:.0f}%)"
         parts.append(part)
     typer.echo(f"{task.name} N={task.n_agents} over {metrics['eval_episodes']} episodes: " + "; ".join(parts))
     if "train_wall_s" in metrics:

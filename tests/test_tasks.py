@@ -336,3 +336,17 @@ def test_vecenv_episode_accounting_over_a_horizon():
 def test_vecenv_rejects_no_worlds():
     with pytest.raises(ValueError, match="num_envs"):
         make("vicsek", num_envs=0)
+
+
+def test_task_traits_say_what_the_stages_branch_on():
+    """The facts stages once keyed on task names: auto's expert, bodies no policy drives, what ends an episode."""
+    from sgf_cli.config import TrainExpertConfig
+    from stages.train_expert import which_expert
+
+    auto = {name: which_expert(TrainExpertConfig(), get_task(name)) for name in TASK_NAMES}
+    assert auto == {"rendezvous": "mappo", "pursuit": "mappo", "vicsek": "scripted"}
+    pursuit = get_task("pursuit", n_agents=3)
+    assert pursuit.n_uncontrolled == 1 and pursuit.termination == "capture"
+    assert pursuit.state_dim == 4 * (pursuit.n_agents + pursuit.n_uncontrolled)  # the evader is in the state
+    for name in ("rendezvous", "vicsek"):
+        assert get_task(name).n_uncontrolled == 0 and get_task(name).termination is None

@@ -91,7 +91,7 @@ def export_policy(actor: torch.nn.Module, task: Task, source_sha256: str, meta: 
     if action.shape != (pairs, task.n_agents, task.act_dim):
         raise PolicyMismatch(f"policy: the actor returns {tuple(action.shape)} for observations {tuple(obs.shape)}; "
                              f"expected {(pairs, task.n_agents, task.act_dim)}")
-    evaders = 1 if task.name == "pursuit" else 0
+    evaders = task.n_uncontrolled
     spec = {
         "format": FORMAT,
         "sgf_version": __version__,

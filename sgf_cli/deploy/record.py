@@ -89,7 +89,7 @@ def to_demos(task: Task, fleet: FleetConfig, rec: Recording, producer: dict[str,
              source: str = "") -> tuple[Demos, dict[str, Any]]:
     """The recording as demonstrations of `task`, and a summary (clipped fractions, duration)."""
     agents, evaders = fleet.agents, fleet.evaders
-    n_ev = 1 if task.name == "pursuit" else 0
+    n_ev = task.n_uncontrolled
     if len(agents) != task.n_agents or len(evaders) != n_ev:
         raise RecordError(f"record: {task.name} with {task.n_agents} agents needs {task.n_agents} agent robots and "
                           f"{n_ev} evader, the fleet has {len(agents)} and {len(evaders)}")

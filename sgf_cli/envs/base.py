@@ -52,6 +52,9 @@ class Task(ABC):
     exact_group_n: ClassVar[int] = 4  # the square arena centred at the origin is D4-symmetric
     may_be_infinite: ClassVar[tuple[str, ...]] = ()
     teacher: ClassVar[str] = "scripted"  # the law (see `laws`) a learned expert is warm-started from
+    expert_is_rule: ClassVar[bool] = False  # the scripted law is the behaviour itself (train-expert's auto)
+    n_uncontrolled: ClassVar[int] = 0  # bodies in the world that no policy drives (pursuit's evader)
+    termination: ClassVar[str | None] = None  # what ends an episode before the time limit, for reports
 
     n_agents: int = 10
 

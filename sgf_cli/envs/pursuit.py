@@ -125,6 +125,8 @@ def evader_direction(evader: torch.Tensor, pursuers: torch.Tensor, half: float, 
 class Pursuit(Task):
     name = "pursuit"
     teacher: ClassVar[str] = "cornering"
+    n_uncontrolled: ClassVar[int] = 1
+    termination: ClassVar[str | None] = "capture"
     may_be_infinite = ("sense_radius",)
 
     n_agents: int = 10

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import ClassVar
 
 import torch
 
@@ -26,6 +27,7 @@ class VicsekState:
 @dataclass(frozen=True)
 class Vicsek(Task):
     name = "vicsek"
+    expert_is_rule: ClassVar[bool] = True  # the Vicsek rule is the flocking being demonstrated
 
     n_agents: int = 10
     arena: float = 100.0

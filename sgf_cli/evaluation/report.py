@@ -19,8 +19,8 @@ import numpy as np
 
 from sgf_cli.evaluation.stats import TEST_NAME, Verdict, verdicts
 from sgf_cli.methods import ALGOS
+from sgf_cli.task_names import TASK_NAMES
 
-TASKS = ("rendezvous", "pursuit", "vicsek")  # the paper's order
 MISSING = "missing"
 NO_PAPER = "n/a"
 
@@ -218,7 +218,7 @@ class Row:
 
 
 def _sorted_keys(keys: Iterable[tuple]) -> list[tuple]:
-    task_order = {t: i for i, t in enumerate(TASKS)}
+    task_order = {t: i for i, t in enumerate(TASK_NAMES)}
     algo_order = {a: i for i, a in enumerate(ALGOS)}
 
     def rank(k: tuple) -> tuple:
@@ -297,7 +297,7 @@ def agents_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
     """The agent-count table: per (task, N, M, algo) the expert, the baseline and the S- method."""
     fam = family(runs, ()) if fam is None else fam
     rows = variant_rows(_varying(runs, ("task", "demos"), "n_agents"), paper, "s_vs_baseline", fam)
-    order = {t: i for i, t in enumerate(TASKS)}
+    order = {t: i for i, t in enumerate(TASK_NAMES)}
     rows.sort(key=lambda r: (order.get(r.labels[0], 9), r.labels[0], r.labels[2], r.labels[1],
                              ALGOS.index(r.labels[3].lower())))  # by M, then N: the table's rows
     experts = group(runs, ("task", "n_agents"), "expert_return")

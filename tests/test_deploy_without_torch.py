@@ -22,7 +22,11 @@ from stages import export as export_stage
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
-# `sgf ARGS` with torch unimportable; stderr's last line names every torch import that was tried, if any.
+# What only the `full` extra installs (pyproject.toml), by import name: a '.[deploy]' machine has none of it.
+FULL_ONLY = ("torch", "scipy", "pettingzoo", "gymnasium", "matplotlib", "imageio", "imageio_ffmpeg", "dvclive",
+             "onnx", "websockets")
+
+# `sgf ARGS` with FULL_ONLY unimportable; stderr's last line names every such import that was tried, if any.
 NO_TORCH = '''
 import sys
 assert "torch" not in sys.modules, "torch was imported before sgf started"
@@ -30,11 +34,12 @@ tried = []
 
 class NoTorch:
     def find_spec(self, name, path=None, target=None):
-        if name == "torch" or name.startswith("torch."):
+        if name.split(".")[0] in FULL_ONLY:
             tried.append(name)
             raise ModuleNotFoundError(f"No module named {name!r} (made unimportable by the test)", name=name)
         return None
 
+FULL_ONLY = {FULL_ONLY!r}
 sys.meta_path.insert(0, NoTorch())
 sys.argv = ["sgf", *sys.argv[1:]]
 from sgf_cli.cli import main
@@ -43,7 +48,7 @@ try:
 finally:
     if tried:
         print(f"TORCH IMPORT TRIED: {sorted(set(tried))}", file=sys.stderr)
-'''
+'''.replace("{FULL_ONLY!r}", repr(set(FULL_ONLY)))
 
 
 def _sgf_without_torch(*args: str, cwd: Path) -> subprocess.CompletedProcess:

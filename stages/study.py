@@ -22,23 +22,19 @@ from stages.report import find_metrics, paper_text
 
 
 def remake(cfg: StudyConfig, inputs: list[Path], out: Path, runs: list[dict[str, Any]]) -> str:
-    """The commands that remake the page: the study's keys that differ from params.yaml's defaults as --set,
-    the root its cells are under, and the evaluation seed they were scored with (where their metrics say)."""
+    """The commands that remake the page: every study key as --set (a key left to params.yaml would change
+    with it), the root its cells are under, and the evaluation seed they were scored with. Cells made with
+    other settings are stale, so a command that leaves one out would redo them."""
     import dataclasses
 
-    from sgf_cli.config import EvaluateConfig
-
-    base = StudyConfig()
     sets = "".join(f" --set 'study.{f.name}={json.dumps(getattr(cfg, f.name))}'" for f in dataclasses.fields(cfg)
-                   if f.name not in ("extent", "root") and getattr(cfg, f.name) != getattr(base, f.name))
+                   if f.name not in ("extent", "root"))
     root = str(inputs[0]) if len(inputs) == 1 else cfg.root
-    sweep_sets = sets + (f" --set study.root={root}" if root != base.root else "")
     seeds = {m.get("eval_seed") for m in runs}
-    if len(seeds) == 1 and None not in seeds and seeds != {EvaluateConfig().seed}:
-        sweep_sets += f" --set evaluate.seed={seeds.pop()}"
-    where = "" if [str(p) for p in inputs] == [base.root] else " " + " ".join(map(str, inputs))
-    return (f"sgf sweep --study{sweep_sets}   # runs what is missing; complete cells are skipped\n"
-            f"sgf study{where}{sets} --out {out}")
+    seed = (f" --set evaluate.seed={next(iter(seeds))}" if len(seeds) == 1 and None not in seeds else
+            "   # and --set evaluate.seed=THE_SEED: the cells do not all record one")
+    return (f"sgf sweep --study{sets} --set study.root={root}{seed}\n"
+            f"sgf study {' '.join(map(str, inputs))}{sets} --out {out}")
 
 
 def cells(params_file: str | Path | None, sets: list[str] | None) -> list[Cell]:

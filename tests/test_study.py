@@ -100,10 +100,11 @@ def test_the_study_pages(tmp_path, monkeypatch, capsys):
     methods = {m["variant"]: m for m in data["teams"][0]["methods"]}
     assert methods["sad"]["demos_to_90"] == 300 and methods["none"]["demos_to_90"] == 1000
     assert "S-MA-AIRL" in page and "holds (Δ" in page and "| 3.33 |" in page  # the multiplier 1000 / 300
-    # the remake names the cells' root and the evaluation seed they were scored with
-    assert f"sgf sweep --study --set 'study.confirm={{\"rendezvous\": 100}}' --set study.root={root} --set " \
-           "evaluate.seed=777   #" in page
-    assert f"sgf study {root} --set 'study.confirm={{\"rendezvous\": 100}}' --out {out}" in page
+    # the remake names every study key, the cells' root and the evaluation seed they were scored with
+    remake = page.split("## Remake")[1]
+    assert "--set 'study.confirm={\"rendezvous\": 100}'" in remake and "--set 'study.seeds=[0, 1, 2, 3, 4]'" in remake
+    assert f"--set study.root={root} --set evaluate.seed=777\n" in remake
+    assert f"sgf study {root} --set" in remake
 
 
 def test_few_seeds_are_not_shown(tmp_path):
@@ -111,7 +112,10 @@ def test_few_seeds_are_not_shown(tmp_path):
 
     root = tmp_path / "study"
     synthetic_study(root, seeds=(0, 1))
+    one = root / "cells" / "rendezvous-n10-m10-ma-airl-none-s0" / "metrics.json"  # made before eval_seed was kept
+    one.write_text(json.dumps({k: v for k, v in json.loads(one.read_text()).items() if k != "eval_seed"}))
     res = stage.run(StudyConfig(confirm={"rendezvous": 300}), [root], tmp_path / "pages")
+    assert "evaluate.seed=THE_SEED" in (tmp_path / "pages" / "rendezvous-n10.md").read_text()  # never a guess
     assert res["tests"] and not any(t["holds"] for t in res["tests"])  # 2 v 2 can never reach p < 0.05
     assert "not shown (Δ" in (tmp_path / "pages" / "rendezvous-n10.md").read_text()
 

@@ -160,7 +160,6 @@ stages:
       - train.bc_lr
       - train.bc_warm_start
       - train.device
-      - train.retrain_reward  # a cell does not retrain, but the value is part of its config_hash (sgf sweep)
       - train.checkpoint_every
       - evaluate
     outs:

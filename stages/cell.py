@@ -285,8 +285,9 @@ def cell_job(cell: Cell, params_file: str | Path | None, sets: list[str] | None 
     return CellJob(
         cell=cell,
         task=_task_cfg(params_file, sets, cell.task, cell.n_agents),
+        # A cell that does not retrain ignores train.retrain_reward: at its absent value it leaves the hash be.
         train=load(TrainConfig, "train", params_file, sets, algo=cell.algo, sgda=sgda, sad=sad,
-                   n_demos=cell.demos, seed=cell.seed),
+                   n_demos=cell.demos, seed=cell.seed, **({} if cell.retrain else {"retrain_reward": "g"})),
         evaluate=load(EvaluateConfig, "evaluate", params_file, sets),
         team_hash=team_hash,
     )

@@ -38,7 +38,7 @@ from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, 
 from stages.tracking import Tracker, curve, final_return, plot_curves
 
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
-RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol", "device"}
+RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol", "device", "retrain_reward"}
 def variant_of(cfg: TrainConfig) -> str:
     return methods.variant_of(cfg.sgda, cfg.sad)
 

@@ -115,3 +115,21 @@ def test_a_study_cell_at_the_confirmatory_m_is_retrained(tmp_path, monkeypatch):
     assert "retrained" not in m30
     # each run's true return per round is committed with the metrics, so a stopping rule can be chosen later
     assert len(m30["curve"]) == m30["rounds_used"] and len(m20["retrained"]["curve"]) == 2
+
+
+def test_the_retrain_form_rehashes_only_the_cells_that_retrain(tmp_path):
+    """--set train.retrain_reward=shaped redoes the cells that retrain, never the others (their training is the
+    same), and an unfinished run may resume under another form."""
+    from dataclasses import replace as dc_replace
+
+    from stages.cell import Cell, cell_job
+    from stages.train import RESUMABLE
+
+    params = tmp_path / "params.yaml"
+    params.write_text("train: {iterations: 3}\n")
+    plain = Cell("st", "rendezvous", 3, 20, "ma-airl", "sad", 0)
+    retrains = dc_replace(plain, retrain=True)
+    shaped = ["train.retrain_reward=shaped"]
+    assert cell_job(plain, params, shaped).hash == cell_job(plain, params).hash
+    assert cell_job(retrains, params, shaped).hash != cell_job(retrains, params).hash
+    assert "retrain_reward" in RESUMABLE

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import logging
 import os
 import shutil
@@ -51,6 +52,7 @@ from stages.cell import (
     team_complete,
     team_job,
 )
+from stages.io import SCORES, scores, write_json
 
 WORKER_ENV = {"TQDM_MININTERVAL": "15"}  # cells' own bars go to their logs: a line every 15 s is plenty
 logger = logging.getLogger(__name__)
@@ -335,6 +337,9 @@ def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig
             typer.echo(f"would run {_name(j)}")
         typer.echo(f"{len(tjobs)} teams and {len(todo)} cells to run, {len(done)} complete")
         return result
+    for j in done:  # complete before cells wrote scores.json, which the DVC stages declare: give them theirs
+        if not (j.cell.dir / SCORES).exists():
+            write_json(j.cell.dir / SCORES, scores(json.loads(j.cell.metrics.read_text())))
     if not todo:
         typer.echo(f"sweep: all {len(done)} cells complete")
         return result

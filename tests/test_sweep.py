@@ -201,3 +201,22 @@ def test_a_worker_pays_the_one_off_imports_before_its_first_cell():
             "print(all(m in sys.modules for m in ('torch._dynamo', 'matplotlib.pyplot')))")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert p.stdout.strip() == "True", p.stderr
+
+
+def test_a_complete_cell_without_scores_gets_them(tmp_path, monkeypatch):
+    """A cell made before cells wrote scores.json is complete (its metrics.json holds the job's hash), and the
+    sweep, which has nothing to rerun, writes the scores DVC declares instead of leaving `dvc commit` to fail."""
+    from stages.cell import Cell, cell_job
+
+    monkeypatch.chdir(tmp_path)
+    params = tiny_params(tmp_path / "params.yaml", [20], ["sad"])
+    cell = Cell("grid", "rendezvous", 3, 20, "ma-airl", "sad", 0)
+    cell.dir.mkdir(parents=True)
+    record = {"return_mean": -50.5, "task": "rendezvous", "cell": {"config_hash": cell_job(cell, params).hash}}
+    cell.metrics.write_text(json.dumps(record))
+    res = sweep.run(params, [], SweepConfig(jobs=1), cells=[cell])
+    assert len(res.skipped) == 1 and not res.failed
+    assert json.loads((cell.dir / "scores.json").read_text()) == {"return_mean": -50.5}
+    (cell.dir / "scores.json").unlink()
+    assert len(sweep.run(params, [], SweepConfig(jobs=1), cells=[cell], dry_run=True).skipped) == 1
+    assert not (cell.dir / "scores.json").exists()  # a dry run writes nothing

@@ -363,8 +363,10 @@ def run_cell(job: CellJob) -> dict[str, Any]:
     cell = job.cell
     demos = cell.demos_file
     if not demos.is_file():
-        prefix = {GRID_ROOT: "grid", PAPER_ROOT: "paper"}.get(cell.root)
-        how = (f"`dvc repro {prefix}_augment@{cell.team.name}`" if prefix else
+        # DVC names a matrix stage by its values joined by '-' (paper_*: the extent first), not by the team's folder
+        stage = {GRID_ROOT: f"grid_augment@{cell.task}-{cell.n_agents}",
+                 PAPER_ROOT: f"paper_augment@full-{cell.task}-{cell.n_agents}"}.get(cell.root)
+        how = (f"`dvc repro {stage}`, or sgf train-expert, collect and augment into {cell.team.dir}/" if stage else
                f"`sgf sweep{' --study' if cell.root != GRID_ROOT else ''}`, which makes the team first")
         raise SgfError(f"cell {cell.id}: no demos {demos} (make its team first: {how})")
     cell.metrics.unlink(missing_ok=True)  # from here on the cell is not complete

@@ -722,7 +722,10 @@ def study(
 
     cfg = load(StudyConfig, "study", _params(params), set_)
     if choose_plateau:
-        typer.echo(stage.plateau_rules(inputs or [Path(cfg.root)], max_loss))
+        if not inputs:  # study.root holds the test seeds, on which nothing may be chosen
+            raise SgfError("study --choose-plateau: name the folder of the validation seeds' cells (e.g. "
+                           "docs/results/study-pilot), not the study's own")
+        typer.echo(stage.plateau_rules(inputs, max_loss))
         return
     stage.run(cfg, inputs or [Path(cfg.root)], out, force=force)
 

@@ -275,6 +275,8 @@ class StudyConfig:
         if extra:
             raise SgfError(f"study.retrain: {extra[0]!r} has no confirmatory M in study.confirm")
         for task, sets in self.sets.items():
+            if task not in TASK_NAMES:
+                raise SgfError(f"study.sets: unknown task {task!r}; known: {', '.join(TASK_NAMES)}")
             if not isinstance(sets, list):
                 raise SgfError(f"study.sets.{task}: expected a list of section.key=value, got {sets!r}")
             parse_sets(sets)

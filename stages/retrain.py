@@ -27,7 +27,7 @@ from sgf_cli.irl.retrain import retrainer, transfers_to
 from sgf_cli.logs import progress
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from stages.evaluate import read_train_info
-from stages.io import atomic_dir, claim, write_json
+from stages.io import atomic_dir, claim, write_metrics
 from stages.tracking import curve, final_return, plot_curves
 from stages.train import Settings, settings
 
@@ -51,6 +51,9 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
             target = get_task(source.name, **{**source.params(), "n_agents": n_agents})
         except TaskParamError as e:
             raise SgfError(f"n_agents: {e}") from None
+    if cfg.retrain_reward == "shaped" and spec.algo != "ma-airl":
+        raise SgfError(f"train.retrain_reward: shaped is AIRL's f = g + shaping; the reward in {reward} is "
+                       f"{spec.algo}'s, which has no shaping term (use g or soft)")
     why = transfers_to(source, spec, target)
     if why is not None:
         raise SgfError(f"retrain: the reward in {reward} cannot score {target.name} N = {target.n_agents}: {why}")
@@ -89,7 +92,7 @@ def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, info: dict, ou
         if task.n_agents != disc_trained_n(info):
             train_info["expert"] = "scripted"  # the recorded expert plays the training N: the task's law scores it
         (tmp / "train.json").write_text(json.dumps(train_info, indent=2, default=str) + "\n")
-        write_json(tmp / "metrics.json", summary)
+        write_metrics(tmp, summary)
         plot_curves(hist, tmp / "learning_curve.png", title=f"retrained on the reward of {reward.name}",
                     panels=(("episode_return", "true return (logged, not trained on)"),
                             ("reward_mean", "learned reward per step")))

@@ -59,6 +59,8 @@ def test_rules_are_judged_by_the_rounds_they_save_and_the_score_they_lose():
     assert choose([e, p, o], max_loss=0.02).rule == patient
     assert choose([e, p, o], max_loss=1.0).rule == eager
     assert choose([e, p], max_loss=-1.0) is None
+    never_ended = ([None] * 150, 80.0)  # no episode ended: no score to lose, so no rule may be judged safe on it
+    assert evaluate_rules([never_ended], [patient])[0].worst_loss == math.inf
 
 
 def test_bad_settings_are_one_line():

@@ -36,7 +36,8 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
 def test_retrain_writes_a_run_that_evaluate_scores(models, tmp_path):
     out = tmp_path / "retrained"
     res = retrain.run(replace(TINY, iterations=3, seed=5), models["state"], out)
-    assert res["rounds"] == 3 and res["n_agents"] == 3 and res["variant"] == "sad"
+    assert res["rounds"] == 3 and res["n_agents"] == 3 and res["variant"] == "sad" and res["reward"] == "g"
+    assert json.loads((out / "scores.json").read_text())["rounds"] == 3  # its numbers for DVC, as every stage
     info = json.loads((out / "train.json").read_text())
     assert info["retrained_from"] == str(models["state"]) and info["seed"] == 5
     for k, v in _weights(models["state"] / "disc.pt").items():  # the reward it trained on, unchanged
@@ -133,3 +134,16 @@ def test_the_retrain_form_rehashes_only_the_cells_that_retrain(tmp_path):
     assert cell_job(plain, params, shaped).hash == cell_job(plain, params).hash
     assert cell_job(retrains, params, shaped).hash != cell_job(retrains, params).hash
     assert "retrain_reward" in RESUMABLE
+
+
+def test_shaped_is_refused_for_a_gail_reward(demos, tmp_path, monkeypatch, capsys):  # noqa: F811
+    """GAIL's logit has no shaping term: 'shaped' would silently be g, so it is refused in one line."""
+    from cli_support import run_cli
+
+    train.run(TASK, replace(TINY, algo="ma-gail"), demos["aug"], tmp_path / "gail")
+    capsys.readouterr()  # the training's own progress
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(monkeypatch, capsys, "retrain", "--reward", "gail", "--out", "r", "--reward-form", "shaped",
+                           "--iterations", "1")
+    assert code == 2 and "ma-gail's, which has no shaping term" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r").exists()

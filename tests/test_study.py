@@ -146,6 +146,8 @@ def test_study_config_is_checked():
         StudyConfig(variants=["both"])
     with pytest.raises(SgfError, match="--set: expected section.key=value"):
         StudyConfig(sets={"rendezvous": ["nonsense"]})
+    with pytest.raises(SgfError, match="study.sets: unknown task 'rendevous'"):  # a typo would drop its overrides
+        StudyConfig(sets={"rendevous": ["train_expert.expert=scripted"]})
     with pytest.raises(SgfError, match="study.demos: no list of M for 'vicsek'"):
         StudyConfig(tasks=["rendezvous", "vicsek"], demos={"rendezvous": [10]}, confirm={})
     with pytest.raises(SgfError, match="study.confirm.rendezvous: expected an integer"):
@@ -210,3 +212,5 @@ def test_choose_plateau_reads_the_committed_curves_and_picks_a_rule(tmp_path, mo
     window = int(chosen.split("plateau_window=")[1].split(" ")[0])
     assert window == 30, chosen  # any shorter stops `late` in its flat start of 60 rounds
     assert not (tmp_path / "pages").exists()
+    code, _, err = run_cli(monkeypatch, capsys, "study", "--choose-plateau")  # never on the study's own seeds
+    assert code == 2 and "name the folder of the validation seeds' cells" in err

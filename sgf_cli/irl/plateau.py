@@ -78,7 +78,8 @@ def evaluate_rules(curves: Sequence[tuple[Sequence[float], float]], rules: Seque
             r = [float("nan") if v is None else float(v) for v in returns]
             t = stop_round(rule, r)
             shares.append(t / len(r))
-            losses.append((_tail_mean(r, len(r), tail) - _tail_mean(r, t, tail)) / scale)
+            loss = (_tail_mean(r, len(r), tail) - _tail_mean(r, t, tail)) / scale
+            losses.append(loss if math.isfinite(loss) else math.inf)  # a curve it cannot judge counts against it
         out.append(Choice(rule, sum(shares) / len(shares), max(losses)))
     return out
 

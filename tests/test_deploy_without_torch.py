@@ -92,3 +92,12 @@ def test_a_builtin_policy_without_torch_is_one_line_naming_it(project: Path):
 def test_the_torch_free_task_names_are_the_registry_s():
     """params.yaml is checked against sgf_cli.task_names (no torch); the registry must name the same tasks."""
     assert tuple(TASKS) == TASK_NAMES
+
+
+def test_the_torch_free_evader_count_is_the_task_s():
+    """deploy/observe counts a task's uncontrolled bodies without torch; the task class says the same."""
+    from sgf_cli.deploy.observe import DEPLOYABLE, evaders
+    from sgf_cli.envs import get_task
+
+    for name in DEPLOYABLE:
+        assert evaders({"name": name}) == get_task(name).n_uncontrolled, name

@@ -172,7 +172,7 @@ paper:
 study:
   extent: []                          # [full] adds the study's cells to sgf sweep (what --study does)
   root: docs/results/study            # cells' metrics.json are committed there (models and demos are not)
-  tasks: [rendezvous, vicsek]
+  tasks: [rendezvous, vicsek, pursuit]
   agents: [10]
   demos:                              # M on a log grid, per task
     rendezvous: [10, 30, 100, 300, 1000]
@@ -184,6 +184,7 @@ study:
   confirm:                            # per task, chosen on its pilot (seeds 100, 101, eval seed 777) by a rule
     rendezvous: 300                   # fixed beforehand: the M of the largest mean score gap S- minus baseline
     vicsek: 30                        # (vicsek's pilot gaps: -0.14, +0.19, +0.07, -0.07, +0.13 at M = 10 ... 1000)
+    pursuit: 1000                     # (the one M its adversarial pilot ran: gap +0.10; BC + SGDA - BC +0.19)
   retrain: [rendezvous, vicsek]       # tasks whose cells at the confirmatory M also train a fresh policy on the
                                       # frozen learned reward (sgf retrain) and score it
   sets:                               # per task, overrides for its teams and cells (part of their hash)

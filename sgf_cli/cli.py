@@ -70,8 +70,9 @@ ForceOpt = Annotated[bool, typer.Option(
 
 def _params(path: Path | None) -> Path | None:
     """The params file to read, checked whole (every section, key and type) before any work."""
-    if path is None:
-        path = Path("params.yaml") if Path("params.yaml").is_file() else None
+    from sgf_cli.config import params_path
+
+    path = params_path(path)
     key = (str(path.resolve()), path.stat().st_mtime_ns) if path is not None and path.is_file() else None
     if path is not None and key not in _VALIDATED:
         from sgf_cli.config import validate_file

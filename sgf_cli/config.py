@@ -392,6 +392,13 @@ def build(cls: type[T], section: str, *layers: dict[str, Any] | None) -> T:
     return cls(**values)
 
 
+def params_path(path: Path | None) -> Path | None:
+    """The params file a command reads: --params, else ./params.yaml where there is one."""
+    if path is None and Path("params.yaml").is_file():
+        return Path("params.yaml")
+    return path
+
+
 def load(cls: type[T], section: str, params_file: str | Path | None, sets: list[str] | None = None,
          **flags: Any) -> T:
     """The config of one section from params.yaml, then --set, then explicit flags."""

@@ -70,10 +70,9 @@ def current_values(sections: set[str], params: Path | None,
                    sets: list[str]) -> tuple[dict[str, tuple[Any, str]], str | None]:
     """Each section's config now and its label ("now", or "default" where the params file or --set could not
     be used and the built-in defaults stand in), and the first such error."""
-    from sgf_cli.config import SECTIONS, load
+    from sgf_cli.config import SECTIONS, load, params_path
 
-    if params is None and Path("params.yaml").is_file():
-        params = Path("params.yaml")
+    params = params_path(params)
     now, note = {}, None
     for section in sorted(sections):
         try:

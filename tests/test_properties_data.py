@@ -25,15 +25,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from property_support import TASK_NAMES, props, small_task
+from test_data import assert_same
 
 import sgf_cli.data.parquet as parquet
 from sgf_cli.data import DemoMeta, Demos, DemoWriter, augment, augmented_meta, read_demos
 from sgf_cli.envs.base import NETWORK_MIN_ROWS, nearest_first, sort_rows, sorting_network
 from sgf_cli.errors import SgfError
 from sgf_cli.symmetry import dihedral
-
-COLUMNS = ("episode", "step", "state", "action", "reward", "next_state", "terminated", "truncated", "g", "source",
-           "obs", "next_obs")
 
 # -- a generated demo file -------------------------------------------------------------------------------
 
@@ -58,15 +56,6 @@ def make_demos(task, lengths: list[int], gaps: list[int], with_obs: bool, seed: 
                  action=(torch.rand(r, n, task.act_dim, generator=gen) * 2 - 1), reward=rand(r, n),
                  next_state=rand(r, task.state_dim), terminated=terminated, truncated=last & ~terminated,
                  obs=obs[0], next_obs=obs[1])
-
-
-def assert_same(a: Demos, b: Demos) -> None:
-    for name in COLUMNS:
-        x, y = getattr(a, name), getattr(b, name)
-        if x is None or y is None:
-            assert x is None and y is None, name
-            continue
-        assert x.dtype == y.dtype and x.shape == y.shape and torch.equal(x, y), name
 
 
 @st.composite

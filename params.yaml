@@ -185,8 +185,11 @@ study:
     rendezvous: 300                   # fixed beforehand: the M of the largest mean score gap S- minus baseline
     vicsek: 30                        # (vicsek's pilot gaps: -0.14, +0.19, +0.07, -0.07, +0.13 at M = 10 ... 1000)
     pursuit: 1000                     # (the one M its adversarial pilot ran: gap +0.10; BC + SGDA - BC +0.19)
-  retrain: [rendezvous, vicsek]       # tasks whose cells at the confirmatory M also train a fresh policy on the
-                                      # frozen learned reward (sgf retrain) and score it
+  confirm_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]  # the seeds at the confirmatory M: 5 against 5 can give no
+                                      # rank p below 1/252, too few for a Holm family of 11 tests
+  retrain:                            # per task, the seeds whose confirmatory baseline and S- cells also train a
+    rendezvous: [0, 1]                # fresh policy on their frozen learned reward (sgf retrain) and score it
+    vicsek: [0, 1, 2, 3, 4]           # (no reward form lifted one past 0.21 on the pilot: see docs/results)
   sets:                               # per task, overrides for its teams and cells (part of their hash)
     rendezvous: [train_expert.expert=scripted]  # the PD law is the expert (MAPPO's equals it: -25.71 vs -25.70)
     vicsek: [train_expert.expert=scripted]      # its rule (as auto), named as the cells made before were

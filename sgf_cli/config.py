@@ -180,13 +180,13 @@ def _grid_lists(section: str, cfg: Any) -> None:
 
 def _grid_list(section: str, name: str, values: list) -> None:
     allowed = {"tasks": TASK_NAMES, "algos": ALGOS, "variants": VARIANTS, "extent": ("full",),
-               "main_variants": VARIANTS, "count_variants": VARIANTS, "retrain": TASK_NAMES}
+               "main_variants": VARIANTS, "count_variants": VARIANTS}
     if name in allowed:
         bad = [v for v in values if v not in allowed[name]]
         if bad:
             raise SgfError(f"{section}.{name}: unknown {bad[0]!r}; known: {', '.join(allowed[name])}")
-    elif any(v < (0 if name == "seeds" else 1) for v in values):
-        raise SgfError(f"{section}.{name}: values must be {'>= 0' if name == 'seeds' else '>= 1'}, got {values}")
+    elif any(v < (0 if name.endswith("seeds") else 1) for v in values):
+        raise SgfError(f"{section}.{name}: values must be {'>= 0' if name.endswith('seeds') else '>= 1'}, got {values}")
     if len(set(values)) != len(values):
         raise SgfError(f"{section}.{name}: repeated values in {values}")
 
@@ -254,12 +254,17 @@ class StudyConfig:
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
     confirm: dict[str, int] = field(default_factory=lambda: {"rendezvous": 300})  # chosen on pilots: params.yaml
-    retrain: list[str] = field(default_factory=list)  # tasks whose cells at the confirmatory M also retrain
+    # more seeds at the confirmatory M, where the claims are tested (with seeds, the sample of each claim)
+    confirm_seeds: list[int] = field(default_factory=list)
+    # per task, the seeds whose confirmatory baseline and S- cells also retrain a policy on their learned reward
+    retrain: dict[str, list[int]] = field(default_factory=dict)
     # per task, overrides of the params for its teams and cells (e.g. the expert: pursuit's is trained)
     sets: dict[str, list[str]] = field(default_factory=lambda: {t: ["train_expert.expert=scripted"]
                                                                 for t in ("rendezvous", "vicsek")})
 
     def __post_init__(self) -> None:
+        if not isinstance(self.retrain, dict):
+            raise SgfError(f"study.retrain: expected a mapping task: [seed, ...], got {self.retrain!r}")
         _grid_lists("study", self)
         if not self.root:
             raise SgfError("study.root: must name a folder")
@@ -271,9 +276,15 @@ class StudyConfig:
                                                   for i, m in enumerate(ms)])
         for task, m in self.confirm.items():  # an M without cells tests nothing, and the page says so
             _coerce(f"study.confirm.{task}", int, m)
-        extra = [t for t in self.retrain if t not in self.confirm]
-        if extra:
-            raise SgfError(f"study.retrain: {extra[0]!r} has no confirmatory M in study.confirm")
+        for i, seed in enumerate(self.confirm_seeds):
+            _coerce(f"study.confirm_seeds[{i}]", int, seed)
+        for task, seeds in self.retrain.items():
+            if task not in self.confirm:
+                raise SgfError(f"study.retrain: {task!r} has no confirmatory M in study.confirm")
+            if not isinstance(seeds, list):
+                raise SgfError(f"study.retrain.{task}: expected a list of seeds, got {seeds!r}")
+            for i, seed in enumerate(seeds):
+                _coerce(f"study.retrain.{task}[{i}]", int, seed)
         for task, sets in self.sets.items():
             if task not in TASK_NAMES:
                 raise SgfError(f"study.sets: unknown task {task!r}; known: {', '.join(TASK_NAMES)}")

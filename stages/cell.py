@@ -42,7 +42,7 @@ from sgf_cli.config import (
     load,
 )
 from sgf_cli.errors import SgfError
-from sgf_cli.methods import ALGOS, VARIANT_FLAGS, has_variant
+from sgf_cli.methods import ADVERSARIAL, ALGOS, VARIANT_FLAGS, has_variant
 from sgf_cli.task_names import TASK_NAMES
 from stages.io import SCORES, write_json, write_metrics
 
@@ -183,10 +183,20 @@ def study_cells(study: StudyConfig) -> list[Cell]:
         return []
     cells = []
     for t in study.tasks:
+        m = study.confirm.get(t)
+        sets = tuple(study.sets.get(t, ()))
         cells += _product(study.root, [t], study.agents, study.demos[t], study.algos, study.variants, study.seeds,
-                          tuple(study.sets.get(t, ())))
-    return [replace(c, retrain=True) if c.task in study.retrain and c.demos == study.confirm.get(c.task) else c
-            for c in cells]
+                          sets)
+        more = [s for s in study.confirm_seeds if s not in study.seeds]
+        if m in study.demos[t] and more:
+            cells += _product(study.root, [t], study.agents, [m], study.algos, study.variants, more, sets)
+    return [replace(c, retrain=True) if retrains(study, c) else c for c in cells]
+
+
+def retrains(study: StudyConfig, cell: Cell) -> bool:
+    """The retraining target compares the S- method's learned reward with its baseline's, so only those retrain."""
+    return (cell.algo in ADVERSARIAL and cell.variant in ("none", "sad") and cell.demos == study.confirm.get(cell.task)
+            and cell.seed in study.retrain.get(cell.task, ()))
 
 
 def study_teams(study: StudyConfig) -> list[Team]:

@@ -154,7 +154,8 @@ def tiny_params() -> dict:
     p["grid"].update(tasks=["rendezvous"], agents=[10], demos=[300], algos=["ma-airl"], variants=["none", "sad"],
                      seeds=[0])
     p["study"].update(tasks=["rendezvous"], agents=[10], demos={"rendezvous": [300]}, algos=["ma-airl"],
-                      variants=["none", "sad"], seeds=[0], confirm={"rendezvous": 300}, retrain=["rendezvous"],
+                      variants=["none", "sad"], seeds=[0], confirm={"rendezvous": 300}, confirm_seeds=[],
+                      retrain={"rendezvous": [0]},
                       sets={"rendezvous": ["train_expert.expert=scripted"]})
     p["sweep"].update(jobs=1)
     return p

@@ -102,7 +102,8 @@ def test_a_study_cell_at_the_confirmatory_m_is_retrained(tmp_path, monkeypatch):
     params = tiny_params(tmp_path / "params.yaml", [20], ["sad"])
     p = yaml.safe_load(params.read_text())
     p["study"].update(root="st", tasks=["rendezvous"], agents=[3], demos={"rendezvous": [20, 30]}, algos=["ma-gail"],
-                      variants=["sad"], seeds=[0], confirm={"rendezvous": 20}, retrain=["rendezvous"], sets={})
+                      variants=["sad"], seeds=[0], confirm={"rendezvous": 20}, confirm_seeds=[],
+                      retrain={"rendezvous": [0]}, sets={})
     params.write_text(yaml.safe_dump(p, sort_keys=False))
     from stages import study
 

@@ -153,9 +153,31 @@ def test_study_config_is_checked():
     with pytest.raises(SgfError, match="study.confirm.rendezvous: expected an integer"):
         StudyConfig(confirm={"rendezvous": "many"})
     with pytest.raises(SgfError, match="study.retrain: 'vicsek' has no confirmatory M"):
-        StudyConfig(retrain=["vicsek"])
+        StudyConfig(retrain={"vicsek": [0]})
+    with pytest.raises(SgfError, match="study.retrain: expected a mapping task"):
+        StudyConfig(retrain=["rendezvous"])
+    with pytest.raises(SgfError, match=r"study.confirm_seeds: values must be >= 0"):
+        StudyConfig(confirm_seeds=[-1])
     with pytest.raises(SgfError, match=r"study.demos.rendezvous: repeated values"):
         StudyConfig(demos={"rendezvous": [10, 10]}, confirm={})
+
+
+def test_confirm_seeds_add_cells_only_at_the_confirmatory_m_and_retrain_follows_its_seeds():
+    from stages.cell import study_cells
+
+    cfg = StudyConfig(extent=["full"], tasks=["rendezvous"], demos={"rendezvous": [30, 300]},
+                      algos=["ma-airl", "bc"], seeds=[0, 1], confirm={"rendezvous": 300}, confirm_seeds=[0, 1, 2, 3],
+                      retrain={"rendezvous": [1, 3]}, sets={})
+    cells = study_cells(cfg)
+    seeds: dict = {}
+    for c in cells:
+        seeds.setdefault((c.algo, c.variant, c.demos), []).append(c.seed)
+    methods = (("ma-airl", "none"), ("ma-airl", "normal"), ("ma-airl", "sad"), ("bc", "none"), ("bc", "normal"))
+    assert {k: sorted(v) for k, v in seeds.items()} == {**{(a, v, 30): [0, 1] for a, v in methods},
+                                                        **{(a, v, 300): [0, 1, 2, 3] for a, v in methods}}
+    # only the baseline and the S- method retrain (bc has no reward), at the confirmatory M, on retrain's seeds
+    assert sorted((c.variant, c.seed) for c in cells if c.retrain) == [("none", 1), ("none", 3), ("sad", 1), ("sad", 3)]
+    assert all(c.algo == "ma-airl" and c.demos == 300 for c in cells if c.retrain)
 
 
 def test_sweep_study_runs_only_the_study(tmp_path, monkeypatch, capsys):

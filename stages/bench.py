@@ -200,7 +200,9 @@ def run_deploy(robots: int = 20, rate: float = 20.0, seconds: float = 10.0, poli
     from sgf_cli.bench.deploy import LABELS, bench_arena, phase_table
     from sgf_cli.config import DeployConfig, TaskConfig
     from sgf_cli.deploy.fleet_config import from_dict
-    from sgf_cli.deploy.loop import Controller, DeployOptions
+    from sgf_cli.deploy.loop import Controller
+    from sgf_cli.deploy.metrics import run_metrics
+    from sgf_cli.deploy.preflight import DeployOptions
     from sgf_cli.envs import get_task
     from stages.deploy import make_backend, policy_for
 
@@ -249,7 +251,7 @@ def run_deploy(robots: int = 20, rate: float = 20.0, seconds: float = 10.0, poli
     table = phase_table(result.log.rows)
     res = {"robots": robots, "rate_hz": rate, "period_ms": period_ms, "ticks": len(result.log), "backend": backend,
            "policy": policy, "phases_ms": table, "completed": result.completed, "reason": result.reason,
-           "late_ticks": ctl.metrics(result)["late_ticks"]}
+           "late_ticks": run_metrics(ctl, result)["late_ticks"]}
     typer.echo(f"deploy loop, {robots} robots at {rate:g} Hz ({period_ms:.0f} ms period), {backend} backend, "
                f"policy {policy}, {len(result.log)} ticks")
     typer.echo(f"{'phase':<22} {'mean ms':>8} {'p50':>8} {'p99':>8} {'max':>8}")

@@ -25,7 +25,9 @@ from sgf_cli.config import DeployConfig, TaskConfig
 from sgf_cli.deploy import observe as obs_fn
 from sgf_cli.deploy.fleet import Fleet, FleetError
 from sgf_cli.deploy.fleet_config import FleetConfig, FleetConfigError, from_dict
-from sgf_cli.deploy.loop import Controller, DeployAbort, DeployOptions, FleetView, Terminated, random_policy, scripted
+from sgf_cli.deploy.loop import Controller, Terminated, random_policy, scripted
+from sgf_cli.deploy.metrics import run_metrics
+from sgf_cli.deploy.preflight import DeployAbort, DeployOptions, FleetView
 from sgf_cli.deploy.protocol import is_loopback
 from sgf_cli.deploy.runner import PolicyMismatch, verify
 from sgf_cli.deploy.simulator import Fault, FleetSim, SimParams, parse_fault
@@ -234,7 +236,7 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         backend.close()
-        metrics = {**ctl.metrics(result), **info, "backend": cfg.backend,
+        metrics = {**run_metrics(ctl, result), **info, "backend": cfg.backend,
                    "url": cfg.url if cfg.backend == "rosbridge" else None}
         if len(result.log):
             meta = {"task": task, "fleet": fleet.to_dict(), "policy": info, "preflight": result.preflight}

@@ -11,7 +11,9 @@ import pytest
 
 from sgf_cli.deploy.fleet import SimFleet
 from sgf_cli.deploy.fleet_config import FleetConfig, limos
-from sgf_cli.deploy.loop import Controller, DeployAbort, DeployOptions, random_policy, scripted
+from sgf_cli.deploy.loop import Controller, random_policy, scripted
+from sgf_cli.deploy.metrics import run_metrics
+from sgf_cli.deploy.preflight import DeployAbort, DeployOptions
 from sgf_cli.deploy.simulator import FleetSim, SimParams, parse_fault
 from sgf_cli.envs import get_task
 
@@ -57,7 +59,7 @@ def test_rendezvous_converges_safely_and_ends_with_zeros(drive):
         assert np.abs(c[:, 2:4]).max() <= lim.max_linear + 1e-9 and np.abs(c[:, 4]).max() <= lim.max_angular + 1e-9
         assert np.all(c[-1, 2:] == 0.0)  # the last command each robot got is zero ...
     assert np.all(np.array(truth["final_commands"]) == 0.0) and not truth["pending_commands"]  # ... and latched
-    m = ctl.metrics(res)
+    m = run_metrics(ctl, res)
     assert m["completed"] and m["cumulative_distance"] > 0 and m["spread_end_m"] < m["spread_start_m"]
     assert m["min_separation_m"] >= cfg.limits.min_separation - 0.05
     if drive == "mecanum":
@@ -71,7 +73,7 @@ def test_rendezvous_converges_safely_and_ends_with_zeros(drive):
 def test_scripted_beats_random_on_cumulative_distance():
     good = _run(duration=8.0)
     bad = _run(duration=8.0, policy="random")
-    assert good[0].metrics(good[1])["cumulative_distance"] < 0.8 * bad[0].metrics(bad[1])["cumulative_distance"]
+    assert run_metrics(*good)["cumulative_distance"] < 0.8 * run_metrics(*bad)["cumulative_distance"]
 
 
 def test_frozen_pose_stops_that_robot_within_the_timeout():
@@ -138,7 +140,7 @@ def test_pursuit_with_a_prey_robot():
     assert good[1].completed and bad[1].completed
     assert not good[2]["collisions"] and not good[2]["exits"]
     assert 4 not in {int(i) for i in np.array(good[2]["commands"])[:, 1]}  # the prey is never commanded
-    assert good[0].metrics(good[1])["cumulative_distance"] < bad[0].metrics(bad[1])["cumulative_distance"]
+    assert run_metrics(*good)["cumulative_distance"] < run_metrics(*bad)["cumulative_distance"]
 
 
 def test_fleet_must_match_the_task():

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from sgf_cli.deploy.loop import FleetView
+from sgf_cli.deploy.preflight import FleetView
 
 
 def check_fleet(view: FleetView, listen: float = 2.0, arm: bool = False, min_rate: float = 20.0) -> dict[str, Any]:

@@ -20,3 +20,13 @@ def variant_of(sgda: bool, sad: bool) -> str:
 
 def has_variant(algo: str, variant: str) -> bool:
     return not (algo == "bc" and variant == "sad")
+
+
+def method_label(algo: str, variant: str) -> str:
+    """The paper's names: 'MA-AIRL' (none), 'S-MA-AIRL' (SGDA + SAD), 'MA-AIRL + SGDA' (normal); 'BC'."""
+    base = algo.upper()
+    if variant == "sad":
+        return f"S-{base}"
+    if variant == "normal":
+        return f"{base} + SGDA"
+    return base if variant == "none" else f"{base} ({variant})"

@@ -79,7 +79,7 @@ def _check_recorded_expert(spec: str, info: dict, task) -> None:
 
 def _clip(path: Path, task, expert_spec: str, learned_pol, info: dict, cfg: EvaluateConfig) -> None:
     """A short GIF to watch (~2-3 CPU-s): the expert (freshly seeded, as for its rollout) beside the learned policy."""
-    from sgf_cli.evaluation.report import method_label
+    from sgf_cli.methods import method_label
     from stages.render import write_clip
 
     name = method_label(info["algo"], info.get("variant") or "none") if info.get("algo") else "learned"

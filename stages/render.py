@@ -32,9 +32,9 @@ from sgf_cli.evaluation.render import (
     video_format,
     write_video,
 )
-from sgf_cli.evaluation.report import method_label
 from sgf_cli.evaluation.rollout import Policy
 from sgf_cli.marl import load_policy_file
+from sgf_cli.methods import method_label
 from stages.io import atomic_file, claim
 from stages.policies import load_policy, read_expert_json, resolve
 

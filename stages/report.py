@@ -17,6 +17,7 @@ import typer
 from sgf_cli.config import ReportConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import report as rep
+from sgf_cli.evaluation.figures import main_figure
 from stages.io import atomic_dir, claim, finite_json
 
 
@@ -96,7 +97,7 @@ def _run(cfg: ReportConfig, inputs: list[Path], out: Path, force: bool) -> dict[
     runs, deploys = find_metrics(inputs)
     if not runs and not deploys:
         raise SgfError(f"report: no grid or deploy metrics.json under {', '.join(map(str, inputs))}")
-    fig = rep.main_figure(runs, paper)
+    fig = main_figure(runs, paper)
     fam = rep.family(runs, deploys)  # every comparison once: its tests and bootstraps are the report's cost
     rows = rep.comparisons(runs, deploys, paper, fam)
     with atomic_dir(out, force=force) as tmp:

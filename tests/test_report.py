@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 from sgf_cli.cli import app
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import report as rep
+from sgf_cli.evaluation.stats import Stat, compare
 
 # (task, N, M) -> {(algo, variant): per-seed returns}, with unequal spreads.
 EFFECT = {"none": 0.0, "normal": 4.0, "sad": 7.0}
@@ -188,12 +189,12 @@ def test_tables_and_figure_written(built):
 
 def test_stat_matches_numpy():
     x = [1.0, 2.5, 4.0, 7.5]
-    s = rep.Stat.of(x)
+    s = Stat.of(x)
     assert (s.n, s.mean, s.std) == (4, pytest.approx(np.mean(x)), pytest.approx(np.std(x, ddof=1)))
-    assert rep.Stat.of([]).n == 0 and rep.fmt_stat(rep.Stat.of([])) == "missing"
-    assert rep.compare([1.0], [2.0, 3.0]).holds is None  # one run a side: no test
-    assert rep.compare([3.0, 4.0, 5.0, 6.0, 7.0], [1.0, 0.0, -1.0, 2.0, 1.5]).holds is True
-    assert rep.compare([3.0, 4.0], [1.0, 0.0]).holds is False  # every run beats every other, but n = 2: p = 1/6
+    assert Stat.of([]).n == 0 and rep.fmt_stat(Stat.of([])) == "missing"
+    assert compare([1.0], [2.0, 3.0]).holds is None  # one run a side: no test
+    assert compare([3.0, 4.0, 5.0, 6.0, 7.0], [1.0, 0.0, -1.0, 2.0, 1.5]).holds is True
+    assert compare([3.0, 4.0], [1.0, 0.0]).holds is False  # every run beats every other, but n = 2: p = 1/6
 
 
 def test_bad_inputs(tmp_path):

@@ -1,11 +1,18 @@
-"""Figures people would rather look at than read: the reward landscape, returns side by side."""
+"""Figures people would rather look at than read: the reward landscape, returns side by side, the paper's main
+figure."""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from sgf_cli.evaluation.report import CELL_KEY, PaperValue, group, paper_value, sorted_keys, varying
+from sgf_cli.evaluation.stats import Stat
+from sgf_cli.methods import ALGOS, method_label
 
 
 def _plt():
@@ -72,3 +79,56 @@ def plot_returns(path: Path, results: dict[str, dict[str, float]], title: str) -
     fig.tight_layout()
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
+
+
+def main_figure(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]):
+    """Return against the number of demonstrations, one panel per (task, N): mean ± std over seeds of the
+    baselines and S- methods, the paper's values (where its tables give them) as open markers, the expert as
+    a horizontal line."""
+    plt = _plt()
+
+    g = group(varying(runs, ("task", "n_agents"), "demos"), CELL_KEY, "return_mean")
+    panels = sorted_keys((t, n) for (t, n, *_rest) in g)
+    if not panels:
+        fig, ax = plt.subplots(figsize=(4, 3))
+        ax.text(0.5, 0.5, "no grid runs", ha="center", va="center")
+        ax.set_axis_off()
+        return fig
+    # Constrained layout keeps the two-line title and the legend below the panels inside the figure (tight_layout
+    # ignored the suptitle: it was cut off at the top, and wider than a one-panel figure).
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.4), squeeze=False, layout="constrained")
+    experts = group(runs, ("task", "n_agents"), "expert_return")
+    # One colour per method (algo, variant): the grid's baseline and S- variant of one algo used to share it.
+    colors = {("ma-gail", "none"): "tab:blue", ("ma-gail", "sad"): "tab:green", ("ma-airl", "none"): "tab:orange",
+              ("ma-airl", "sad"): "tab:red", ("bc", "none"): "tab:brown", ("bc", "sad"): "tab:pink"}
+    styles = {"none": ("--", "o"), "normal": (":", "s"), "sad": ("-", "D")}
+    legend: dict[str, Any] = {}
+    for ax, (t, n) in zip(axes[0], panels, strict=True):
+        for a in ALGOS:
+            for v in ("none", "sad"):  # the paper's four methods; the ablation is a table
+                pts = sorted((d, Stat.of(vals)) for (tt, nn, d, aa, vv), vals in g.items()
+                             if (tt, nn, aa, vv) == (t, n, a, v))
+                if not pts:
+                    continue
+                ls, mk = styles[v]
+                color = colors.get((a, v), "tab:gray")
+                xs = [d for d, _ in pts]
+                ys = [s.mean for _, s in pts]
+                es = [0.0 if math.isnan(s.std) else s.std for _, s in pts]
+                line = ax.errorbar(xs, ys, yerr=es, color=color, ls=ls, marker=mk, capsize=3, label=method_label(a, v))
+                legend.setdefault(method_label(a, v), line)
+                ref = [(d, paper_value(paper, t, n, d, a, v)) for d in xs]
+                ref = [(d, p.mean) for d, p in ref if p is not None and p.demos is not None]
+                if ref:
+                    ax.scatter(*zip(*ref, strict=True), facecolors="none", edgecolors=color, marker=mk, s=60)
+        if experts.get((t, n)):
+            legend.setdefault("expert", ax.axhline(float(np.mean(experts[t, n])), color="k", ls="-", lw=1))
+        ax.set_title(f"{t}, N = {n}")
+        ax.set_xlabel("demonstrations M (joint transitions)")
+        ax.set_ylabel("true return")
+        ax.grid(alpha=0.3)
+    fig.legend(list(legend.values()), list(legend), loc="outside lower center", ncols=min(len(legend), 3 * len(panels)),
+               fontsize=8)
+    fig.suptitle("Return against the number of demonstrations\n(mean ± std over seeds; open markers: the paper)",
+                 fontsize=10)
+    return fig

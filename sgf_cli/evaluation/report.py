@@ -1,9 +1,9 @@
-"""The paper's tables and main figure from a grid's metrics, beside the published numbers.
+"""The paper's tables from a grid's metrics, beside the published numbers.
 
-Pure functions over lists of metrics dicts (one per grid cell or deploy run): grouping, mean ± std over
-seeds, a verdict on each of the paper's claimed directions (stats.verdicts: a rank test, Holm-corrected over
-every comparison the report makes, with the effect size and its CI), Markdown tables and a matplotlib
-figure. A cell that has no runs is shown as missing, never as a zero.
+Pure functions over lists of metrics dicts (one per grid cell or deploy run): which records are runs,
+grouping, the paper's numbers, a verdict on each of the paper's claimed directions (stats.compare_family: a rank
+test, Holm-corrected over every comparison the report makes, with the effect size and its CI) and Markdown
+tables; the main figure is figures.main_figure. A cell that has no runs is shown as missing, never as a zero.
 """
 
 from __future__ import annotations
@@ -15,10 +15,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from sgf_cli.evaluation.stats import TEST_NAME, Verdict, verdicts
-from sgf_cli.methods import ALGOS
+from sgf_cli.evaluation.stats import TEST_NAME, Comparison, Family, Stat, compare_family
+from sgf_cli.methods import ALGOS, method_label
 from sgf_cli.task_names import TASK_NAMES
 
 MISSING = "missing"
@@ -27,70 +25,6 @@ NO_PAPER = "n/a"
 # Identity of one grid run; runs that agree on all but `seed` are the seeds of one cell.
 RUN_KEY = ("task", "n_agents", "demos", "algo", "variant", "seed")
 CELL_KEY = RUN_KEY[:-1]
-
-
-def method_label(algo: str, variant: str) -> str:
-    """The paper's names: 'MA-AIRL' (none), 'S-MA-AIRL' (SGDA + SAD), 'MA-AIRL + SGDA' (normal); 'BC'."""
-    base = algo.upper()
-    if variant == "sad":
-        return f"S-{base}"
-    if variant == "normal":
-        return f"{base} + SGDA"
-    return base if variant == "none" else f"{base} ({variant})"
-
-
-# --- statistics ------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Stat:
-    """Mean and sample standard deviation (ddof = 1) of one cell's values over seeds."""
-
-    n: int
-    mean: float
-    std: float  # NaN with fewer than two values
-
-    @staticmethod
-    def of(values: Sequence[float]) -> Stat:
-        x = np.asarray([v for v in values if v is not None and not math.isnan(v)], dtype=float)
-        if x.size == 0:
-            return Stat(0, math.nan, math.nan)
-        return Stat(int(x.size), float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else math.nan)
-
-
-@dataclass(frozen=True)
-class Comparison:
-    """Does `method` beat `baseline` in the paper's direction in our runs, and is that shown?"""
-
-    method: Stat
-    baseline: Stat
-    verdict: Verdict  # its p is corrected over the family the comparison was made in
-
-    @property
-    def holds(self) -> bool | None:
-        """Shown at p < 0.05 after Holm's correction; None: a side has too few runs to test."""
-        return None if self.method.n == 0 or self.baseline.n == 0 else self.verdict.holds
-
-    @property
-    def direction(self) -> bool | None:
-        """The means lie in the paper's direction (shown or not)."""
-        return None if math.isnan(self.verdict.diff) else self.verdict.diff > 0
-
-
-# (method values, baseline values, higher is better) of each comparison, keyed by (table, *labels)
-Family = dict[tuple, tuple[Sequence[float], Sequence[float], bool]]
-
-
-def compare_family(family: Family) -> dict[tuple, Comparison]:
-    """Every comparison of a report at once, so that Holm's correction covers all of them."""
-    keys = list(family)
-    vs = verdicts([family[k][:2] for k in keys], [family[k][2] for k in keys])
-    return {k: Comparison(Stat.of(family[k][0]), Stat.of(family[k][1]), v) for k, v in zip(keys, vs, strict=True)}
-
-
-def compare(method: Sequence[float], baseline: Sequence[float], higher_is_better: bool = True) -> Comparison:
-    """One comparison on its own (a family of one)."""
-    return compare_family({(): (method, baseline, higher_is_better)})[()]
 
 
 # --- records ---------------------------------------------------------------------------------------
@@ -217,7 +151,7 @@ class Row:
                 fmt_paper(self.paper_method, digits), fmt_holds(c), fmt_p(c.verdict.p_holm)]
 
 
-def _sorted_keys(keys: Iterable[tuple]) -> list[tuple]:
+def sorted_keys(keys: Iterable[tuple]) -> list[tuple]:
     task_order = {t: i for i, t in enumerate(TASK_NAMES)}
     algo_order = {a: i for i, a in enumerate(ALGOS)}
 
@@ -238,10 +172,10 @@ def family(runs: Sequence[Mapping[str, Any]], deploys: Sequence[Mapping[str, Any
     g = group(runs, CELL_KEY, "return_mean")
     fam: Family = {}
     for table, (method, baseline) in CLAIMS.items():
-        for t, n, d, a in _sorted_keys((t, n, d, a) for (t, n, d, a, v) in g if v in (method, baseline)):
+        for t, n, d, a in sorted_keys((t, n, d, a) for (t, n, d, a, v) in g if v in (method, baseline)):
             fam[table, t, n, d, a] = (g.get((t, n, d, a, method), []), g.get((t, n, d, a, baseline), []), True)
     by = group(_deploy_runs(deploys), ("task", "n_agents", "algo", "variant"), "cumulative_distance")
-    for t, n, a in _sorted_keys((t, n, a) for (t, n, a, v) in by if a in ALGOS):
+    for t, n, a in sorted_keys((t, n, a) for (t, n, a, v) in by if a in ALGOS):
         fam["real", t, n, a] = (by.get((t, n, a, "sad"), []), by.get((t, n, a, "none"), []), False)
     return compare_family(fam)
 
@@ -251,12 +185,12 @@ def variant_rows(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
     """One row per (task, N, M, algo) of `runs` where either variant of the table's claim ran."""
     method, baseline = CLAIMS[table]
     g = group(runs, CELL_KEY, "return_mean")
-    keys = _sorted_keys((t, n, d, a) for (t, n, d, a, v) in g if v in (method, baseline))
+    keys = sorted_keys((t, n, d, a) for (t, n, d, a, v) in g if v in (method, baseline))
     return [Row((t, n, d, a.upper()), fam[table, t, n, d, a], paper_value(paper, t, n, d, a, method),
                 paper_value(paper, t, n, d, a, baseline)) for t, n, d, a in keys]
 
 
-def _varying(runs: Sequence[Mapping[str, Any]], fixed: tuple[str, str], varying: str) -> list[Mapping[str, Any]]:
+def varying(runs: Sequence[Mapping[str, Any]], fixed: tuple[str, str], varying: str) -> list[Mapping[str, Any]]:
     """Per task, the runs whose `fixed` pair occurs with several `varying` values (e.g. the (task, N) run with
     several M: the main figure's), or all of the task's runs when it has none."""
     seen: dict[tuple, set] = {}
@@ -276,7 +210,7 @@ def main_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
     """The numbers behind the main figure: S- against its baseline at every (task, N, M, algo) of the
     (task, N) run with several M."""
     fam = family(runs, ()) if fam is None else fam
-    rows = variant_rows(_varying(runs, ("task", "n_agents"), "demos"), paper, "s_vs_baseline", fam)
+    rows = variant_rows(varying(runs, ("task", "n_agents"), "demos"), paper, "s_vs_baseline", fam)
     header = ["task", "N", "M", "algo", "baseline (ours)", "baseline (paper)", "S- (ours)", "S- (paper)",
               f"S- beats baseline: {VERDICT_HEAD}", P_HEAD]
     return markdown_table(header, [r.cells() for r in rows]) if rows else "No grid runs with variants none/sad.\n"
@@ -296,7 +230,7 @@ def agents_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue],
                  fam: Mapping[tuple, Comparison] | None = None) -> str:
     """The agent-count table: per (task, N, M, algo) the expert, the baseline and the S- method."""
     fam = family(runs, ()) if fam is None else fam
-    rows = variant_rows(_varying(runs, ("task", "demos"), "n_agents"), paper, "s_vs_baseline", fam)
+    rows = variant_rows(varying(runs, ("task", "demos"), "n_agents"), paper, "s_vs_baseline", fam)
     order = {t: i for i, t in enumerate(TASK_NAMES)}
     rows.sort(key=lambda r: (order.get(r.labels[0], 9), r.labels[0], r.labels[2], r.labels[1],
                              ALGOS.index(r.labels[3].lower())))  # by M, then N: the table's rows
@@ -348,7 +282,7 @@ def real_table(deploys: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]
     runs = _deploy_runs(deploys)
     dist = group(runs, ("task", "n_agents", "where", "policy", "algo", "variant"), "cumulative_distance")
     lines = []
-    for t, n, where, pol, a, v in _sorted_keys(dist):
+    for t, n, where, pol, a, v in sorted_keys(dist):
         known = a in ALGOS
         p = paper_value(paper, t, n, None, a, v, "cumulative_distance") if known else None
         lines.append([t, n, where, pol, method_label(a, v) if known else str(pol),
@@ -376,71 +310,12 @@ def cells_table(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]) 
     """Every cell of the grid: return and normalised score over seeds, beside the paper's return."""
     g_ret = group(runs, CELL_KEY, "return_mean")
     g_norm = group(runs, CELL_KEY, "normalized_score")
-    keys = _sorted_keys(set(g_ret) | set(g_norm))
+    keys = sorted_keys(set(g_ret) | set(g_norm))
     rows = [[t, n, d, method_label(a, v), fmt_stat(Stat.of(g_ret.get(k, []))),
              fmt_stat(Stat.of(g_norm.get(k, [])), 2), fmt_paper(paper_value(paper, t, n, d, a, v))]
             for k in keys for (t, n, d, a, v) in [k]]
     header = ["task", "N", "M", "method", "return (ours)", "normalised score (ours)", "return (paper)"]
     return markdown_table(header, rows) if rows else "No grid runs.\n"
-
-
-# --- the main figure -------------------------------------------------------------------------------
-
-
-def main_figure(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]):
-    """Return against the number of demonstrations, one panel per (task, N): mean ± std over seeds of the
-    baselines and S- methods, the paper's values (where its tables give them) as open markers, the expert as
-    a horizontal line."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    g = group(_varying(runs, ("task", "n_agents"), "demos"), CELL_KEY, "return_mean")
-    panels = _sorted_keys((t, n) for (t, n, *_rest) in g)
-    if not panels:
-        fig, ax = plt.subplots(figsize=(4, 3))
-        ax.text(0.5, 0.5, "no grid runs", ha="center", va="center")
-        ax.set_axis_off()
-        return fig
-    # Constrained layout keeps the two-line title and the legend below the panels inside the figure (tight_layout
-    # ignored the suptitle: it was cut off at the top, and wider than a one-panel figure).
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.4), squeeze=False, layout="constrained")
-    experts = group(runs, ("task", "n_agents"), "expert_return")
-    # One colour per method (algo, variant): the grid's baseline and S- variant of one algo used to share it.
-    colors = {("ma-gail", "none"): "tab:blue", ("ma-gail", "sad"): "tab:green", ("ma-airl", "none"): "tab:orange",
-              ("ma-airl", "sad"): "tab:red", ("bc", "none"): "tab:brown", ("bc", "sad"): "tab:pink"}
-    styles = {"none": ("--", "o"), "normal": (":", "s"), "sad": ("-", "D")}
-    legend: dict[str, Any] = {}
-    for ax, (t, n) in zip(axes[0], panels, strict=True):
-        for a in ALGOS:
-            for v in ("none", "sad"):  # the paper's four methods; the ablation is a table
-                pts = sorted((d, Stat.of(vals)) for (tt, nn, d, aa, vv), vals in g.items()
-                             if (tt, nn, aa, vv) == (t, n, a, v))
-                if not pts:
-                    continue
-                ls, mk = styles[v]
-                color = colors.get((a, v), "tab:gray")
-                xs = [d for d, _ in pts]
-                ys = [s.mean for _, s in pts]
-                es = [0.0 if math.isnan(s.std) else s.std for _, s in pts]
-                line = ax.errorbar(xs, ys, yerr=es, color=color, ls=ls, marker=mk, capsize=3, label=method_label(a, v))
-                legend.setdefault(method_label(a, v), line)
-                ref = [(d, paper_value(paper, t, n, d, a, v)) for d in xs]
-                ref = [(d, p.mean) for d, p in ref if p is not None and p.demos is not None]
-                if ref:
-                    ax.scatter(*zip(*ref, strict=True), facecolors="none", edgecolors=color, marker=mk, s=60)
-        if experts.get((t, n)):
-            legend.setdefault("expert", ax.axhline(float(np.mean(experts[t, n])), color="k", ls="-", lw=1))
-        ax.set_title(f"{t}, N = {n}")
-        ax.set_xlabel("demonstrations M (joint transitions)")
-        ax.set_ylabel("true return")
-        ax.grid(alpha=0.3)
-    fig.legend(list(legend.values()), list(legend), loc="outside lower center", ncols=min(len(legend), 3 * len(panels)),
-               fontsize=8)
-    fig.suptitle("Return against the number of demonstrations\n(mean ± std over seeds; open markers: the paper)",
-                 fontsize=10)
-    return fig
 
 
 # --- the whole report ------------------------------------------------------------------------------

@@ -126,3 +126,54 @@ def verdicts(pairs: Sequence[tuple[Sequence[float], Sequence[float]]], higher_is
             d, lo, hi = -d, -hi, -lo
         out.append(Verdict(p, q, d, (lo, hi)))
     return out
+
+
+@dataclass(frozen=True)
+class Stat:
+    """Mean and sample standard deviation (ddof = 1) of one cell's values over seeds."""
+
+    n: int
+    mean: float
+    std: float  # NaN with fewer than two values
+
+    @staticmethod
+    def of(values: Sequence[float]) -> Stat:
+        x = np.asarray([v for v in values if v is not None and not math.isnan(v)], dtype=float)
+        if x.size == 0:
+            return Stat(0, math.nan, math.nan)
+        return Stat(int(x.size), float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else math.nan)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Does `method` beat `baseline` in the paper's direction in our runs, and is that shown?"""
+
+    method: Stat
+    baseline: Stat
+    verdict: Verdict  # its p is corrected over the family the comparison was made in
+
+    @property
+    def holds(self) -> bool | None:
+        """Shown at p < 0.05 after Holm's correction; None: a side has too few runs to test."""
+        return None if self.method.n == 0 or self.baseline.n == 0 else self.verdict.holds
+
+    @property
+    def direction(self) -> bool | None:
+        """The means lie in the paper's direction (shown or not)."""
+        return None if math.isnan(self.verdict.diff) else self.verdict.diff > 0
+
+
+# (method values, baseline values, higher is better) of each comparison, keyed by (table, *labels)
+Family = dict[tuple, tuple[Sequence[float], Sequence[float], bool]]
+
+
+def compare_family(family: Family) -> dict[tuple, Comparison]:
+    """Every comparison of a report at once, so that Holm's correction covers all of them."""
+    keys = list(family)
+    vs = verdicts([family[k][:2] for k in keys], [family[k][2] for k in keys])
+    return {k: Comparison(Stat.of(family[k][0]), Stat.of(family[k][1]), v) for k, v in zip(keys, vs, strict=True)}
+
+
+def compare(method: Sequence[float], baseline: Sequence[float], higher_is_better: bool = True) -> Comparison:
+    """One comparison on its own (a family of one)."""
+    return compare_family({(): (method, baseline, higher_is_better)})[()]

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from sgf_cli.evaluation.report import Comparison, Family, PaperValue, compare_family, method_label
-from sgf_cli.evaluation.stats import TEST_NAME, finite, iqm, iqm_ci
-from sgf_cli.methods import ALGOS, VARIANTS
+from sgf_cli.evaluation.report import PaperValue
+from sgf_cli.evaluation.stats import TEST_NAME, Comparison, Family, compare_family, finite, iqm, iqm_ci
+from sgf_cli.methods import ALGOS, VARIANTS, method_label
 
 THRESHOLD = 0.9  # of the expert's normalised score (1.0)
 # (method variant, baseline variant, what the claim says), within one algorithm (for bc: does symmetry help

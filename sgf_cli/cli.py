@@ -166,9 +166,11 @@ def bench_envs(
     keep_memory: Annotated[bool, typer.Option(help="Let glibc keep freed memory (no page faults per tensor).")] = True,
     clock: Annotated[str, typer.Option(help="wall | cpu: divide by wall time, or by this process's CPU time "
                                             "(measures the code, not the neighbours, on a shared machine).")] = "wall",
+    peers: Annotated[bool, typer.Option(help="Also time VMAS's simple_spread at each N and B, in the same process "
+                                             "(needs the peers extra: pip install '.[peers]').")] = False,
 ) -> None:
     """Agent-steps per second of the batched simulators, with and without a 2x64 MLP policy, beside a
-    one-world-at-a-time numpy version of the same dynamics."""
+    one-world-at-a-time numpy version of the same dynamics (and, with --peers, another simulator)."""
     from stages import bench as stage
 
     def ints(name: str, text: str) -> list[int]:
@@ -178,7 +180,7 @@ def bench_envs(
             raise SgfError(f"{name}: expected comma-separated integers, got {text!r}") from None
 
     stage.run_envs([t for t in tasks.split(",") if t], ints("agents", agents), ints("batches", batches), seconds, out,
-                   threads=threads or None, keep_memory=keep_memory, clock=clock)
+                   threads=threads or None, keep_memory=keep_memory, clock=clock, peers=peers)
 
 
 @bench_app.command("train")

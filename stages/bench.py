@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -14,6 +15,7 @@ import torch
 import typer
 
 from sgf_cli.bench.envs import CLOCKS, EnvSpeed, bench_envs, keep_freed_memory
+from sgf_cli.bench.peers import PeerSpeed, peer_speed
 from sgf_cli.bench.train import TrainCost
 from sgf_cli.envs import TASKS
 from sgf_cli.errors import SgfError
@@ -24,20 +26,27 @@ from stages.io import atomic_file, write_json
 TARGETS = {("rendezvous", 10, 1024, "torch_policy"): 1.5e6, ("pursuit", 10, 1024, "torch_policy"): 0.5e6}
 RATIO_TARGETS = {("rendezvous", 10, 1024, "ratio_policy"): 20.0}
 COLUMNS = ("task", "N", "B", "torch", "+MLP", "numpy", "+MLP", "torch/numpy", "+MLP")
+PEER_TARGET = (10, 1024, 4.0)  # N, B, and the least ratio of rendezvous +MLP over the peer's +MLP
+PEER_COLUMNS = ("peer", "N", "B", "fixed", "+MLP", "rendezvous/peer", "+MLP")
 
 
 def _si(x: float) -> str:
     return f"{x / 1e6:.2f}M" if x >= 1e6 else f"{x / 1e3:.1f}k"
 
 
-def format_table(rows: Sequence[EnvSpeed]) -> str:
-    cells = [COLUMNS] + [(r.task, str(r.n_agents), str(r.batch), _si(r.torch), _si(r.torch_policy), _si(r.numpy),
-                          _si(r.numpy_policy), f"{r.ratio:.1f}x", f"{r.ratio_policy:.1f}x") for r in rows]
-    widths = [max(len(c[k]) for c in cells) for k in range(len(COLUMNS))]
+def _text_table(cells: Sequence[Sequence[str]]) -> str:
+    """Columns padded to their widest cell (the first left-aligned), a rule under the header row."""
+    widths = [max(len(c[k]) for c in cells) for k in range(len(cells[0]))]
     lines = ["  ".join(c.ljust(w) if k == 0 else c.rjust(w) for k, (c, w) in enumerate(zip(row, widths, strict=True)))
              for row in cells]
     lines.insert(1, "-" * len(lines[0]))
     return "\n".join(lines)
+
+
+def format_table(rows: Sequence[EnvSpeed]) -> str:
+    cells = [COLUMNS] + [(r.task, str(r.n_agents), str(r.batch), _si(r.torch), _si(r.torch_policy), _si(r.numpy),
+                          _si(r.numpy_policy), f"{r.ratio:.1f}x", f"{r.ratio_policy:.1f}x") for r in rows]
+    return _text_table(cells)
 
 
 def target_lines(rows: Sequence[EnvSpeed]) -> list[str]:
@@ -71,35 +80,69 @@ def _check(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int], 
         raise SgfError(f"clock: choose from {', '.join(CLOCKS)}, got {clock!r}")
 
 
+def peer_table(rows: Sequence[EnvSpeed], peers: Sequence[PeerSpeed]) -> str:
+    """The peers' rows, with ours over theirs where rendezvous was measured at the same N and B."""
+    ours = {(r.n_agents, r.batch): r for r in rows if r.task == "rendezvous"}
+    cells = [PEER_COLUMNS]
+    for p in peers:
+        r = ours.get((p.n_agents, p.batch))
+        cells.append((p.peer, str(p.n_agents), str(p.batch), _si(p.fixed), _si(p.policy),
+                      f"{r.torch / p.fixed:.1f}x" if r else "-", f"{r.torch_policy / p.policy:.1f}x" if r else "-"))
+    return _text_table(cells)
+
+
+def peer_target_lines(rows: Sequence[EnvSpeed], peers: Sequence[PeerSpeed]) -> list[str]:
+    n, b, least = PEER_TARGET
+    r = next((r for r in rows if (r.task, r.n_agents, r.batch) == ("rendezvous", n, b)), None)
+    p = next((p for p in peers if (p.n_agents, p.batch) == (n, b)), None)
+    if r is None or p is None:
+        return []
+    got = r.torch_policy / p.policy
+    return [f"target rendezvous N={n} B={b} +MLP over {p.peer} +MLP: {got:.1f}x (at least {least:.1f}x) "
+            f"{'met' if got >= least else 'MISSED'}"]
+
+
 def run_envs(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int], seconds: float,
              out: Path | None = None, threads: int | None = 1, keep_memory: bool = True,
-             clock: str = "wall") -> list[EnvSpeed]:
+             clock: str = "wall", peers: bool = False) -> list[EnvSpeed]:
     """Measure, print the table (and the targets), optionally write it as CSV. threads None
-    leaves torch's own choice."""
+    leaves torch's own choice. peers: also time VMAS's simple_spread at each N and B (its CSV beside out's)."""
     _check(tasks, agents, batches, seconds, threads, clock)
+    if peers and importlib.util.find_spec("vmas") is None:
+        raise SgfError("peers: vmas is not installed (pip install '.[peers]')")
     if threads is not None:
         torch.set_num_threads(threads)
     kept = keep_freed_memory() if keep_memory else False
-    cells = len(tasks) * len(agents) * len(batches)
+    cells = len(tasks) * len(agents) * len(batches) * (2 if peers else 1)
     with progress(total=cells, desc="bench envs", unit="row", leave=False) as bar:
         rows = bench_envs(tasks, agents, batches, seconds, progress=lambda _: bar.update(), clock=clock)
+        peer_rows = []
+        for n, b in ((n, b) for n in agents for b in batches if peers):
+            peer_rows.append(peer_speed(n, b, seconds, clock=clock))
+            bar.update(len(tasks))
     per = "wall-clock second" if clock == "wall" else "CPU second of this process"
     typer.echo(f"agent-steps per {per}; torch {torch.__version__} with {torch.get_num_threads()} threads, numpy "
                f"{np.__version__} one world at a time; best of 3 rounds of {seconds / 3:.2f} s; glibc keeps freed "
                f"memory: {'yes' if kept else 'no'}")
     typer.echo(format_table(rows))
-    for line in target_lines(rows):
+    if peer_rows:
+        typer.echo("\n" + peer_table(rows, peer_rows))
+    for line in target_lines(rows) + peer_target_lines(rows, peer_rows):
         typer.echo(line)
     if out is not None:
-        with atomic_file(out) as tmp, tmp.open("w", newline="") as f:
-            fields = list(rows[0].as_dict()) + ["threads", "kept_freed_memory", "clock"]
-            w = csv.DictWriter(f, fieldnames=fields)
-            w.writeheader()
-            for r in rows:
-                w.writerow({**r.as_dict(), "threads": torch.get_num_threads(), "kept_freed_memory": kept,
-                            "clock": clock})
-        typer.echo(f"wrote {out}")
+        extra = {"threads": torch.get_num_threads(), "kept_freed_memory": kept, "clock": clock}
+        _write_csv(out, [{**r.as_dict(), **extra} for r in rows])
+        if peer_rows:
+            _write_csv(out.with_name(f"{out.stem}-peers{out.suffix}"), [{**p.as_dict(), **extra} for p in peer_rows])
     return rows
+
+
+def _write_csv(out: Path, records: Sequence[dict]) -> None:
+    with atomic_file(out) as tmp, tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(records[0]))
+        w.writeheader()
+        w.writerows(records)
+    typer.echo(f"wrote {out}")
 
 
 # -- sgf bench train ---------------------------------------------------------------------------
@@ -112,11 +155,7 @@ def format_train_table(rows: Sequence[TrainCost]) -> str:
     cells = [TRAIN_COLUMNS] + [(r.task, str(r.n_agents), f"{r.collect:.3f}", f"{r.disc:.3f}", f"{r.reward:.3f}",
                                 f"{r.update:.3f}", f"{r.total:.3f}", f"{r.total_min:.2f}-{r.total_max:.2f}",
                                 f"{r.cell:.0f}") for r in rows]
-    widths = [max(len(c[k]) for c in cells) for k in range(len(TRAIN_COLUMNS))]
-    lines = ["  ".join(c.ljust(w) if k == 0 else c.rjust(w) for k, (c, w) in enumerate(zip(row, widths, strict=True)))
-             for row in cells]
-    lines.insert(1, "-" * len(lines[0]))
-    return "\n".join(lines)
+    return _text_table(cells)
 
 
 def run_train(tasks: Sequence[str], agents: Sequence[int], rounds: int = 3, warmup: int = 1,
@@ -172,14 +211,8 @@ def run_train(tasks: Sequence[str], agents: Sequence[int], rounds: int = 3, warm
     typer.echo(f"CPU-s/cell = CPU-s/round x train.iterations = {cfg.iterations} rounds (the training alone: no "
                "expert, demos or evaluation); disc = the discriminator steps, reward = its reward of the rollout")
     if out is not None:
-        with atomic_file(out) as tmp, tmp.open("w", newline="") as f:
-            fields = list(rows[0].as_dict()) + ["threads", "algo", "variant", "clock"]
-            w = csv.DictWriter(f, fieldnames=fields)
-            w.writeheader()
-            for r in rows:
-                w.writerow({**r.as_dict(), "threads": torch.get_num_threads(), "algo": cfg.algo,
-                            "variant": variant_of(cfg), "clock": "cpu"})
-        typer.echo(f"wrote {out}")
+        extra = {"threads": torch.get_num_threads(), "algo": cfg.algo, "variant": variant_of(cfg), "clock": "cpu"}
+        _write_csv(out, [{**r.as_dict(), **extra} for r in rows])
     return rows
 
 

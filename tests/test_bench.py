@@ -151,6 +151,31 @@ def test_run_envs_prints_and_writes_csv(tmp_path, capsys):
     assert int(table[0]["threads"]) == 1
 
 
+def test_peers_are_timed_beside_rendezvous_in_the_same_run(tmp_path, capsys):
+    """--peers: VMAS's simple_spread at each N and B, with ours over theirs and its own CSV beside out."""
+    out = tmp_path / "envs.csv"
+    rows = run_envs(["rendezvous"], [3], [4], 0.05, out, threads=1, peers=True)
+    text = capsys.readouterr().out
+    peer_line = next(ln for ln in text.splitlines() if ln.startswith("vmas simple_spread"))
+    assert peer_line.split()[2:4] == ["3", "4"] and peer_line.endswith("x")
+    with out.with_name("envs-peers.csv").open() as f:
+        (peer,) = list(csv.DictReader(f))
+    assert peer["peer"] == "vmas simple_spread" and float(peer["fixed"]) > 0 and float(peer["policy"]) > 0
+    ratio = float(peer_line.split()[-1].rstrip("x"))
+    assert ratio == pytest.approx(rows[0].torch_policy / float(peer["policy"]), abs=0.051)
+
+
+def test_peers_without_vmas_is_a_one_line_error(tmp_path, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "vmas" else real(name, *a))
+    out = tmp_path / "envs.csv"
+    with pytest.raises(SgfError, match=r"^peers: vmas is not installed"):
+        run_envs(["rendezvous"], [3], [4], 0.05, out, peers=True)
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("args, kwargs, what", [
     ((["tag"], [5], [1], 1.0), {}, "tasks"),
     ((["rendezvous"], [1], [1], 1.0), {}, "agents"),

@@ -48,7 +48,6 @@ stages:
       - sgf_cli/marl
       - sgf_cli/envs
       - sgf_cli/symmetry
-      - sgf_cli/evaluation/rollout.py
     params:
       - task.params
       - train_expert
@@ -72,7 +71,6 @@ stages:
       - sgf_cli/marl
       - sgf_cli/envs
       - sgf_cli/symmetry
-      - sgf_cli/evaluation/rollout.py
     params:
       - task.params
       - collect.episodes
@@ -98,7 +96,6 @@ stages:
       - sgf_cli/data
       - sgf_cli/envs
       - sgf_cli/symmetry
-      - sgf_cli/evaluation/rollout.py  # sgf_cli.data imports it
     params:
       - task.params
       - augment
@@ -185,7 +182,6 @@ stages:
       - sgf_cli/data
       - sgf_cli/envs
       - sgf_cli/symmetry
-      - sgf_cli/evaluation/rollout.py
       - sgf_cli/methods.py
     params:
       - task
@@ -225,7 +221,6 @@ stages:
       - sgf_cli/data
       - sgf_cli/envs
       - sgf_cli/symmetry
-      - sgf_cli/evaluation/rollout.py
     params:
       - export
     outs:

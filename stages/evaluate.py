@@ -18,10 +18,10 @@ import typer
 from sgf_cli.config import EvaluateConfig, TaskConfig, make_task
 from sgf_cli.data import collect
 from sgf_cli.envs import task_from_params
+from sgf_cli.envs.rollout import random_policy, rollout
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation.figures import plot_landscape, plot_returns
 from sgf_cli.evaluation.reward import Correlation, correlation, reward_landscape
-from sgf_cli.evaluation.rollout import random_policy, rollout
 from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import disc_from_payload
 from sgf_cli.marl.mappo import actor_policy

@@ -21,8 +21,8 @@ from typing import Any
 import torch
 
 from sgf_cli.envs import Task, TaskParamError, task_from_params
+from sgf_cli.envs.rollout import Policy, random_policy, scripted_policy
 from sgf_cli.errors import SgfError
-from sgf_cli.evaluation.rollout import Policy, random_policy, scripted_policy
 from sgf_cli.marl import GaussianActor, actor_policy, load_policy_file
 
 SCRIPTED_KIND = "scripted"

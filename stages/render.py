@@ -21,6 +21,7 @@ from sgf_cli.data import read_demos, read_meta
 from sgf_cli.envs import Task, TaskParamError, task_from_params
 from sgf_cli.envs.base import select
 from sgf_cli.envs.render import Renderer
+from sgf_cli.envs.rollout import Policy
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation.render import (
     Track,
@@ -33,13 +34,12 @@ from sgf_cli.evaluation.render import (
     write_video,
 )
 from sgf_cli.evaluation.report import method_label
-from sgf_cli.evaluation.rollout import Policy
 from sgf_cli.marl import load_policy_file
 from stages.io import atomic_file, claim
 from stages.policies import load_policy, read_expert_json, resolve
 
 CLIP_FRAMES = 100  # evaluate's clip: the whole episode, every k-th step so that at most ~100 frames remain
-ROLLOUT_BATCH = 256  # evaluation.rollout's num_envs: its first batch's world 0 is the evaluation's first episode
+ROLLOUT_BATCH = 256  # envs.rollout's num_envs: its first batch's world 0 is the evaluation's first episode
 
 
 def _format(out: str | Path) -> str:
@@ -156,7 +156,7 @@ def run_demos(demos: str | Path, episode: int, out: str | Path, *, steps: int = 
 
 def write_clip(path: Path, task: Task, policies: dict[str, Policy], seed: int, episodes: int, dpi: int = 50) -> int:
     """evaluate's clip: the policies side by side over the first episode of evaluate's seed (world 0 of
-    the batch `evaluation.rollout` resets first), every k-th step so that at most ~100 frames remain,
+    the batch `envs.rollout` resets first), every k-th step so that at most ~100 frames remain,
     small. Returns the number of frames."""
     start = start_state(task, seed, min(episodes, ROLLOUT_BATCH))
     tracks = [play(task, pol, start, task.horizon) for pol in policies.values()]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import typer
 
 from sgf_cli.config import TaskConfig, make_task
+from sgf_cli.envs.rollout import rollout
 from sgf_cli.errors import SgfError
-from sgf_cli.evaluation.rollout import rollout
 from stages.policies import load_policy
 
 

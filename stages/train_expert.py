@@ -30,8 +30,8 @@ import typer
 from sgf_cli import __version__
 from sgf_cli.config import TaskConfig, TrainExpertConfig, make_task, torch_device
 from sgf_cli.envs import Task
+from sgf_cli.envs.rollout import Policy, random_policy, rollout, scripted_policy
 from sgf_cli.errors import Interrupted, SgfError
-from sgf_cli.evaluation.rollout import Policy, random_policy, rollout, scripted_policy
 from sgf_cli.logs import progress
 from sgf_cli.marl import Mappo, MappoConfig
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file

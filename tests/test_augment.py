@@ -14,7 +14,7 @@ from cli_support import run_cli
 
 from sgf_cli.data import augment, augmented_meta, collect, read_demos, read_meta, replay, write_demos
 from sgf_cli.envs import get_task
-from sgf_cli.evaluation.rollout import scripted_policy
+from sgf_cli.envs.rollout import scripted_policy
 from sgf_cli.symmetry import dihedral
 
 

@@ -9,7 +9,7 @@ from cli_support import run_cli
 
 from sgf_cli.data import collect, read_demos, read_meta
 from sgf_cli.envs import get_task
-from sgf_cli.evaluation.rollout import rollout, scripted_policy
+from sgf_cli.envs.rollout import rollout, scripted_policy
 
 
 def episode_ends(d) -> torch.Tensor:

@@ -24,8 +24,8 @@ from sgf_cli.data import (
     write_demos,
 )
 from sgf_cli.envs import get_task
+from sgf_cli.envs.rollout import scripted_policy
 from sgf_cli.errors import SgfError
-from sgf_cli.evaluation.rollout import scripted_policy
 from sgf_cli.symmetry import dihedral
 
 COLUMNS = ("episode", "step", "state", "action", "reward", "next_state", "terminated", "truncated", "g", "source",

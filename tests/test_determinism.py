@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from sgf_cli.envs import make, parallel_env
-from sgf_cli.evaluation.rollout import random_policy, rollout, scripted_policy
+from sgf_cli.envs.rollout import random_policy, rollout, scripted_policy
 
 
 def vec_trajectory(name: str, seed: int, steps: int = 60, policy_seed: int = 0) -> list[torch.Tensor]:

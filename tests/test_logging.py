@@ -15,7 +15,7 @@ from cli_support import run_cli
 from sgf_cli import logs
 from sgf_cli.data import collect, write_demos
 from sgf_cli.envs import get_task
-from sgf_cli.evaluation.rollout import scripted_policy
+from sgf_cli.envs.rollout import scripted_policy
 
 # The cheapest command with a note: a scripted expert (vicsek's rule), evaluated on two short episodes.
 EXPERT = ("train-expert", "--task", "vicsek", "--n-agents", "4", "--set", "train_expert.eval_episodes=2",

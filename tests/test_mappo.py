@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from sgf_cli.envs import get_task
-from sgf_cli.evaluation.rollout import random_policy, rollout, scripted_policy
+from sgf_cli.envs.rollout import random_policy, rollout, scripted_policy
 from sgf_cli.marl import GaussianActor, Mappo, MappoConfig, RunningNorm, gae, load_policy_file, save_policy
 
 

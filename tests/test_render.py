@@ -18,8 +18,8 @@ from test_voronoi import configurations, mirrored_voronoi
 from sgf_cli.config import AugmentConfig, CollectConfig, EvaluateConfig, TaskConfig, TrainConfig
 from sgf_cli.envs import get_task, parallel_env
 from sgf_cli.envs.render import Renderer, evader_cell
+from sgf_cli.envs.rollout import rollout, scripted_policy
 from sgf_cli.evaluation.render import demo_tracks, frames, play, write_video
-from sgf_cli.evaluation.rollout import rollout, scripted_policy
 from stages import augment, collect, evaluate, train
 from stages import render as stage
 from stages.policies import load_policy

@@ -13,8 +13,8 @@ from sgf_cli.envs import get_task, make, task_from_params
 from sgf_cli.envs.base import point_mass_step, select
 from sgf_cli.envs.pursuit import PursuitState, cell_edges
 from sgf_cli.envs.rendezvous import RendezvousState
+from sgf_cli.envs.rollout import random_policy, rollout, scripted_policy
 from sgf_cli.envs.vicsek import VicsekState
-from sgf_cli.evaluation.rollout import random_policy, rollout, scripted_policy
 
 DIMS = {  # (obs_dim, act_dim, state_dim, horizon) as docs/design.md counts them
     "rendezvous": lambda n: (4 + 5 * (n - 1), 2, 4 * n, 200),

@@ -163,7 +163,7 @@ def test_both_methods_beat_a_random_policy(algo, tmp_path_factory):
     learns in 30 rounds; the default state input needs ~150, too many for a unit test."""
     from sgf_cli.config import AugmentConfig, CollectConfig
     from sgf_cli.envs import get_task
-    from sgf_cli.evaluation.rollout import random_policy, rollout, scripted_policy
+    from sgf_cli.envs.rollout import random_policy, rollout, scripted_policy
     from sgf_cli.marl.mappo import actor_policy
     from sgf_cli.marl.policy import load_policy_file
 

@@ -19,7 +19,7 @@ import torch
 
 from sgf_cli.data import augment, augmented_meta, collect
 from sgf_cli.envs import Task
-from sgf_cli.evaluation.rollout import scripted_policy
+from sgf_cli.envs.rollout import scripted_policy
 from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
 from sgf_cli.marl.mappo import MappoConfig

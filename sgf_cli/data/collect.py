@@ -11,7 +11,7 @@ from sgf_cli.data.demos import Demos
 from sgf_cli.data.schema import DemoMeta
 from sgf_cli.envs import Task
 from sgf_cli.envs.base import select
-from sgf_cli.evaluation.rollout import Policy, RolloutResult
+from sgf_cli.envs.rollout import Policy, RolloutResult
 
 
 @torch.no_grad()
@@ -20,7 +20,7 @@ def collect(task: Task, policy: Policy, episodes: int, seed: int, producer: dict
             progress: Callable[[int], None] | None = None) -> tuple[Demos, RolloutResult]:
     """The first episode of each of `episodes` worlds, rows ordered episode after episode.
 
-    Worlds are seeded as `evaluation.rollout` seeds them (chunks of `num_envs`, seed + 7919·chunk),
+    Worlds are seeded as `envs.rollout` seeds them (chunks of `num_envs`, seed + 7919·chunk),
     so the demonstrations are the episodes `sgf rollout --seed` scores. Finished worlds leave the
     batch; nothing is auto-reset, so next_state at an episode's end is its final state.
     `progress(k)` is told of k more finished episodes."""

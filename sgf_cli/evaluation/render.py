@@ -21,7 +21,7 @@ import torch
 from sgf_cli.data.demos import Demos
 from sgf_cli.envs import Task
 from sgf_cli.envs.render import Panel, Renderer
-from sgf_cli.evaluation.rollout import Policy
+from sgf_cli.envs.rollout import Policy
 from sgf_cli.symmetry import DihedralGroup
 
 FORMATS = {".gif": "gif", ".mp4": "mp4"}
@@ -43,7 +43,7 @@ class Track:
 @torch.no_grad()
 def play(task: Task, policy: Policy, start: Any, steps: int) -> Track:
     """Run `policy` from the one-world state `start` for `steps` steps or to the episode's end. The
-    return is agent 0's, as `evaluation.rollout` scores it (the tasks' rewards are shared)."""
+    return is agent 0's, as `envs.rollout` scores it (the tasks' rewards are shared)."""
     state, obs = start, task.observe(start)
     states, returns, total, term = [start], [0.0], 0.0, False
     for _ in range(steps):

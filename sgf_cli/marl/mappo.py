@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from sgf_cli.envs import Task, VecEnv
-from sgf_cli.evaluation.rollout import Policy
+from sgf_cli.envs.rollout import Policy
 from sgf_cli.marl.critic import CentralCritic
 from sgf_cli.marl.gae import gae
 from sgf_cli.marl.normalize import batch_stats

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 
 from sgf_cli.envs import Task, VecEnv
-from sgf_cli.evaluation.rollout import Policy
+from sgf_cli.envs.rollout import Policy
 from sgf_cli.marl.bc import fit_mean
 from sgf_cli.marl.policy import GaussianActor
 

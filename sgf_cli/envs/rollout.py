@@ -1,4 +1,8 @@
-"""Rollouts on the true reward: the one loop that evaluation, quickstart and benchmarks share."""
+"""Policies and their rollouts on the true reward: the one loop that evaluation, quickstart and benchmarks share.
+
+It lives with the tasks, below every package that runs a policy (data collects with one, marl trains one,
+evaluation scores one), so none of them imports another for it.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,8 @@ from typing import Any
 
 import torch
 
-from sgf_cli.envs import Task, VecEnv
+from sgf_cli.envs.base import Task
+from sgf_cli.envs.vector import VecEnv
 
 # A policy maps (state, observations [B, N, obs_dim]) to actions [B, N, act_dim]. Learned policies
 # read only the observations; scripted laws may read the state.

@@ -41,6 +41,21 @@ def test_agent_nets_route_agent_i_to_member_i():
     torch.testing.assert_close(shared(x)[:, 2], shared.net.member(0)(x[:, 2]).squeeze(-1), rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.parametrize("algo", ["ma-gail", "ma-airl"])
+def test_a_seeded_generator_draws_the_init_the_global_seed_drew(algo):
+    """The trainer seeds its discriminator with a generator where it once set torch's global seed: the same
+    weights (so runs from before keep their results), and the global stream is left alone."""
+    task = get_task("pursuit", n_agents=3)
+    spec = DiscriminatorSpec(algo=algo, hidden=(8, 8))
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(123)
+        old = make_discriminator(task, spec).state_dict()
+        before = torch.random.get_rng_state()
+        new = make_discriminator(task, spec, torch.Generator().manual_seed(123)).state_dict()
+        assert torch.equal(torch.random.get_rng_state(), before)
+    assert old.keys() == new.keys() and all(torch.equal(old[k], new[k]) for k in old)
+
+
 @pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])
 def test_sad_transform_is_rho_g_and_keeps_pairs(name):
     task = get_task(name, n_agents=4)

@@ -93,9 +93,9 @@ class Discriminator(nn.Module):
 class GailDiscriminator(Discriminator):
     """D(o, a) = sigmoid(logit(o, a))."""
 
-    def __init__(self, task: Task, spec: DiscriminatorSpec):
+    def __init__(self, task: Task, spec: DiscriminatorSpec, generator: torch.Generator | None = None):
         super().__init__(task, spec)
-        self.net = AgentNets(self.n, self.ctx_dim + task.act_dim, spec.hidden, spec.shared)
+        self.net = AgentNets(self.n, self.ctx_dim + task.act_dim, spec.hidden, spec.shared, generator)
 
     def logits(self, batch: TransitionBatch, logp: torch.Tensor | None = None) -> torch.Tensor:
         return self.net(torch.cat([self.context(batch.obs, batch.state), batch.action], -1))
@@ -108,11 +108,11 @@ class GailDiscriminator(Discriminator):
 class AirlDiscriminator(Discriminator):
     """f = g(o, a) + gamma (1 - done) h(o') - h(o); logit = f - log pi(a|o); g is the reward."""
 
-    def __init__(self, task: Task, spec: DiscriminatorSpec):
+    def __init__(self, task: Task, spec: DiscriminatorSpec, generator: torch.Generator | None = None):
         super().__init__(task, spec)
         g_in = self.ctx_dim + (0 if spec.state_only else task.act_dim)
-        self.g = AgentNets(self.n, g_in, spec.hidden, spec.shared)
-        self.h = AgentNets(self.n, self.ctx_dim, spec.hidden, spec.shared)
+        self.g = AgentNets(self.n, g_in, spec.hidden, spec.shared, generator)
+        self.h = AgentNets(self.n, self.ctx_dim, spec.hidden, spec.shared, generator)
 
     def reward_g(self, batch: TransitionBatch) -> torch.Tensor:
         ctx = self.context(batch.obs, batch.state)
@@ -133,8 +133,9 @@ class AirlDiscriminator(Discriminator):
         return self.logits(batch, None) if shaped else self.reward_g(batch)
 
 
-def make_discriminator(task: Task, spec: DiscriminatorSpec) -> Discriminator:
-    return (AirlDiscriminator if spec.algo == "ma-airl" else GailDiscriminator)(task, spec)
+def make_discriminator(task: Task, spec: DiscriminatorSpec, generator: torch.Generator | None = None) -> Discriminator:
+    """generator: the init's stream (None: torch's global one, for a discriminator about to be loaded)."""
+    return (AirlDiscriminator if spec.algo == "ma-airl" else GailDiscriminator)(task, spec, generator)
 
 
 def _bce(expert_logits: torch.Tensor, generated_logits: torch.Tensor) -> torch.Tensor:

@@ -56,10 +56,8 @@ class AdversarialTrainer:
         self.task, self.expert, self.cfg, self.seed = task, expert.to(self.device), cfg, int(seed)
         self.mappo = Mappo(task, mappo_cfg, seed, self.device)
         self.generator = torch.Generator().manual_seed(self.seed + 7_777_777)
-        torch_state = torch.random.get_rng_state()
-        torch.manual_seed(self.seed + 99)  # the discriminator's init, without touching anyone's stream
-        self.disc: Discriminator = make_discriminator(task, cfg.disc).to(self.device)
-        torch.random.set_rng_state(torch_state)
+        init = torch.Generator().manual_seed(self.seed + 99)  # the stream torch.manual_seed(seed + 99) starts
+        self.disc: Discriminator = make_discriminator(task, cfg.disc, init).to(self.device)
         self.opt = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc_lr)
         self.history: list[dict[str, float]] = []
         self._last_return = math.nan

@@ -198,7 +198,10 @@ def _train(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, resume: 
         if state.get("identity") != identity:
             raise SgfError(f"resume: {ckpt} belongs to another run ({state.get('identity')}), not {identity}")
         _check_resumable(state, cfg, demos_info, ckpt)
-        trainer.load_state_dict(state["trainer"])
+        try:
+            trainer.load_state_dict(state["trainer"])
+        except (KeyError, ValueError, RuntimeError) as e:
+            raise SgfError(f"resume: {ckpt} does not restore ({str(e).splitlines()[0][:120]})") from None
     else:
         shutil.rmtree(work, ignore_errors=True)
         if s.bc is not None:  # the warm start, on its own stream: the generator's and discriminator's are untouched
@@ -210,7 +213,7 @@ def _train(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, resume: 
     steps_done = 0
     bar = progress(total=cfg.iterations, initial=trainer.round, desc=f"train {cfg.algo} {variant_of(cfg)}",
                    unit="round", leave=False)
-    converged = s.stop.reached([h["true_return"] for h in trainer.history])  # a resumed run may be there already
+    converged = s.stop.reached([h["episode_return"] for h in trainer.history])  # a resumed run may be there already
     try:
         while trainer.round < cfg.iterations and not converged:
             try:
@@ -218,12 +221,13 @@ def _train(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, resume: 
             except FloatingPointError as e:
                 raise SgfError(f"train: {e} (lower train.disc_lr or train.lr)") from None
             steps_done += cfg.num_envs * cfg.rollout_steps
+            # the run's rate so far, not the round's
             stats["agent_steps_per_s"] = steps_done * task.n_agents / max(time.perf_counter() - t0, 1e-9)
             tracker.log(stats)
             bar.update(1)
-            bar.set_postfix(ret=f"{stats['true_return']:.1f}", acc_e=f"{stats['disc_acc_expert']:.2f}",
+            bar.set_postfix(ret=f"{stats['episode_return']:.1f}", acc_e=f"{stats['disc_acc_expert']:.2f}",
                             acc_g=f"{stats['disc_acc_generated']:.2f}")
-            converged = s.stop.reached([h["true_return"] for h in trainer.history])
+            converged = s.stop.reached([h["episode_return"] for h in trainer.history])
             if trainer.round % cfg.checkpoint_every == 0 or trainer.round == cfg.iterations or converged:
                 with atomic_file(ckpt) as tmp:
                     write_torch_file({"identity": identity, "config": asdict(cfg),
@@ -257,7 +261,7 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
     hist = trainer.history
     summary = {**identity, "rounds": trainer.round, "seconds": seconds, "rounds_used": trainer.round,
                "stopped_by": "plateau" if trainer.round < cfg.iterations else "budget",
-               "final_true_return": final_return(hist, "true_return"),
+               "final_true_return": final_return(hist, "episode_return"),
                "agent_steps_per_s": hist[-1]["agent_steps_per_s"] if hist and "agent_steps_per_s" in hist[-1]
                else math.nan, "disc_acc_expert": hist[-1]["disc_acc_expert"] if hist else math.nan,
                "disc_acc_generated": hist[-1]["disc_acc_generated"] if hist else math.nan}
@@ -267,10 +271,10 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
     _write_info(work, task, cfg, identity, demos_info)
     write_metrics(work, summary)
     plot_curves(hist, work / "learning_curve.png", title=f"{cfg.algo} {variant_of(cfg)} M={cfg.n_demos}",
-                panels=(("true_return", "true return (logged, not trained on)"),
+                panels=(("episode_return", "true return (logged, not trained on)"),
                         ("disc_acc_expert", "disc. accuracy: expert"), ("disc_acc_generated", "disc. accuracy: gen."),
                         ("disc_loss", "L"), ("disc_loss_sym", "L_S")))
     replace_dir(work, out, force=force)
     typer.echo(f"wrote {out}: {summary['rounds']} rounds in {summary['seconds']:.0f} s, true return (last rounds) "
                f"{summary['final_true_return']:.2f}, {summary['agent_steps_per_s']:.0f} agent-steps/s")
-    return {**summary, "curve": curve(hist, "true_return")}
+    return {**summary, "curve": curve(hist, "episode_return")}

@@ -303,7 +303,7 @@ def _metrics(task: Task, cfg: TrainExpertConfig, trainer: Mappo | None, expert: 
     if task.termination:
         out[f"{task.termination}_rate"] = best[f"{task.termination}_rate"]
     if trainer is not None:
-        wall = sum(h.get("collect_s", 0.0) + h.get("update_s", 0.0) for h in trainer.history)
+        wall = sum(h.get("collect_s", 0.0) + h.get("reward_s", 0.0) + h.get("update_s", 0.0) for h in trainer.history)
         out.update(iterations=trainer.iteration, env_steps=trainer.env_steps, train_wall_s=wall,
                    env_steps_per_s=trainer.env_steps / wall if wall else math.nan,
                    agent_steps_per_s=trainer.env_steps * task.n_agents / wall if wall else math.nan)

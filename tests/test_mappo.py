@@ -23,7 +23,7 @@ def one_thread():
     torch.set_num_threads(before)
 
 
-TIMING = {"env_steps_per_s", "agent_steps_per_s", "collect_s", "update_s"}
+TIMING = {"env_steps_per_s", "agent_steps_per_s", "collect_s", "reward_s", "update_s"}
 
 
 def tiny(task_name: str = "rendezvous", **kw) -> tuple:
@@ -102,8 +102,8 @@ def test_rewards_are_pluggable_and_checked():
     rb = b.collect()
     b.update(rb, rb.reward.clone())  # the same as the default
     seen = []
-    c.train_iteration(lambda r: seen.append(r) or -r.applied_actions.square().sum(-1))
-    assert len(seen) == 1 and seen[0].reward.shape == (10, 4, 3)
+    c.train_iteration(lambda r: (seen.append(r) or -r.applied_actions.square().sum(-1), {"effort": 1.0}))
+    assert len(seen) == 1 and seen[0].reward.shape == (10, 4, 3) and c.history[-1]["effort"] == 1.0
     pa, pb, pc = (torch.cat([p.flatten() for p in t.actor.parameters()]) for t in (a, b, c))
     assert torch.equal(pa, pb)
     assert not torch.equal(pa, pc)

@@ -84,8 +84,8 @@ def test_train_stops_at_the_plateau_and_says_so(tmp_path):
     res = train.run(TASK, cfg, tmp_path / "a.parquet", tmp_path / "m")
     import torch
 
-    hist = torch.load(tmp_path / "m" / "checkpoint.pt", weights_only=False)["trainer"]["history"]
-    returns = [h["true_return"] for h in hist]
+    hist = torch.load(tmp_path / "m" / "checkpoint.pt", weights_only=False)["trainer"]["mappo"]["history"]
+    returns = [h["episode_return"] for h in hist]
     assert res["rounds_used"] == len(hist) < 12 and res["stopped_by"] == "plateau"
     assert Plateau(2, 0.5).reached(returns) and not Plateau(2, 0.5).reached(returns[:-1])  # the first round it held
     full = train.run(TASK, replace(cfg, plateau_window=0), tmp_path / "a.parquet", tmp_path / "full")

@@ -56,15 +56,15 @@ def test_the_reward_it_trains_on_is_the_learned_one(models):
     disc = disc_from_payload(torch.load(models["state"] / "disc.pt", weights_only=True), task)
     trainer = Mappo(task, MappoConfig(num_envs=4, rollout_steps=30), seed=0)
     rollout = trainer.collect()
-    got = learned_reward(disc)(rollout)
+    got, stats = learned_reward(disc)(rollout)
     want = disc.recovered_reward(rollout_transitions(rollout)).reshape(rollout.reward.shape)
-    assert torch.allclose(got, want) and not torch.allclose(got, rollout.reward)
+    assert torch.allclose(got, want) and not torch.allclose(got, rollout.reward) and stats == {}
     batch = rollout_transitions(rollout)  # shaped: AIRL's f = g + gamma h(s') - h(s), what its generator saw
-    shaped = learned_reward(disc, "shaped")(rollout).reshape(-1, task.n_agents)
+    shaped = learned_reward(disc, "shaped")(rollout)[0].reshape(-1, task.n_agents)
     assert torch.allclose(shaped, disc.reward_g(batch) + disc.shaping(batch), atol=1e-6)
     assert not torch.allclose(shaped, got.reshape(-1, task.n_agents))
     # soft: the generator's reward in the loop, f - log pi(a|o) of the policy being trained
-    soft = learned_reward(disc, "soft", trainer.actor)(rollout).reshape(-1, task.n_agents)
+    soft = learned_reward(disc, "soft", trainer.actor)(rollout)[0].reshape(-1, task.n_agents)
     with torch.no_grad():
         logp = trainer.actor.log_prob(batch.obs, batch.action)
     assert torch.allclose(soft, shaped - logp, atol=1e-5) and not torch.allclose(soft, shaped, atol=1e-3)

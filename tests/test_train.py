@@ -106,7 +106,7 @@ def test_a_resumed_log_holds_each_round_once(demos, tmp_path, monkeypatch):
     """Killed after round 3 with a checkpoint at round 2: round 3 is trained again, and logged once."""
     out = tmp_path / "model"
     killed_then_resumed(demos, out, replace(TINY, iterations=4, checkpoint_every=2), 4, monkeypatch)
-    logged = (out / "dvclive" / "plots" / "metrics" / "true_return.tsv").read_text().splitlines()
+    logged = (out / "dvclive" / "plots" / "metrics" / "episode_return.tsv").read_text().splitlines()
     assert [line.split("\t")[0] for line in logged] == ["step", "0", "1", "2", "3"]
 
 
@@ -235,6 +235,11 @@ def test_resume_refuses_changed_demos_or_settings(demos, tmp_path):
         train.run(TASK, replace(TINY, iterations=3), changed, out, resume=True)
     res = train.run(TASK, replace(TINY, iterations=3, checkpoint_every=2), demos["aug"], out, resume=True)
     assert res["rounds"] == 3
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    ckpt["trainer"]["format"] = "sgf-irl/1"  # from before the round count and log were the generator's alone
+    torch.save(ckpt, out / "checkpoint.pt")
+    with pytest.raises(SgfError, match="does not restore \\(format: expected 'sgf-irl/2', got 'sgf-irl/1'\\)"):
+        train.run(TASK, replace(TINY, iterations=4), demos["aug"], out, resume=True)
 
 
 def test_task_and_n_come_from_the_demo_file(demos, tmp_path, monkeypatch, capsys):

@@ -83,10 +83,10 @@ def test_resume_after_a_kill_is_exact(straight, tmp_path, monkeypatch):
     out = tmp_path / "expert"
     real = Mappo.train_iteration
 
-    def dies_at_3(self, reward_fn=None):
+    def dies_at_3(self, *args, **kwargs):
         if self.iteration == 3:
             raise KeyboardInterrupt
-        return real(self, reward_fn)
+        return real(self, *args, **kwargs)
 
     monkeypatch.setattr(Mappo, "train_iteration", dies_at_3)
     with pytest.raises(Interrupted):  # a Ctrl-C, turned into how to resume
@@ -120,7 +120,7 @@ def test_failed_run_leaves_the_earlier_folder(tmp_path, monkeypatch):
     (out / "keep.txt").write_text("earlier")
     (out / MARKER).write_text(MARKER_TEXT)  # an earlier run's folder, which a successful run would replace
 
-    def boom(self, reward_fn=None):
+    def boom(self, *args, **kwargs):
         raise RuntimeError("boom")
 
     monkeypatch.setattr(Mappo, "train_iteration", boom)

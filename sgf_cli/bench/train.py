@@ -94,9 +94,11 @@ def expert_batch(task: Task, n_demos: int, unit: str = "transitions", group: Dih
 def timed_round(trainer: AdversarialTrainer) -> RoundCost:
     """One `train_round` of `trainer`, with the CPU time of each phase and of the whole."""
     t0 = CLOCK()
-    stats = trainer.train_round(clock=CLOCK)
+    s = trainer.train_round(clock=CLOCK)
     total = CLOCK() - t0
-    return RoundCost(**{p: stats[f"{p}_s"] for p in PHASES}, total=total)
+    # The loop times the reward as one phase; the discriminator's steps are its first part.
+    return RoundCost(collect=s["collect_s"], disc=s["disc_s"], reward=s["reward_s"] - s["disc_s"],
+                     update=s["update_s"], total=total)
 
 
 def bench_train(task: Task, expert: TransitionBatch, mappo: MappoConfig, adv: AdversarialConfig, iterations: int,

@@ -33,14 +33,14 @@ def learned_reward(disc: Discriminator, form: str = "g", actor: GaussianActor | 
     for p in disc.parameters():
         p.requires_grad_(False)
 
-    def reward(rollout: Rollout) -> torch.Tensor:
+    def reward(rollout: Rollout) -> tuple[torch.Tensor, dict[str, float]]:
         batch = rollout_transitions(rollout)
         with torch.no_grad():
             if form == "soft":
                 r = disc.policy_reward(batch, actor.log_prob(batch.obs, batch.action))
             else:
                 r = disc.recovered_reward(batch, form == "shaped")
-        return r.reshape(rollout.reward.shape)
+        return r.reshape(rollout.reward.shape), {}
 
     return reward
 

@@ -1,15 +1,17 @@
 """The adversarial loop: MAPPO generates, the discriminator tells it from the expert, its logit is
 the generator's reward (design: Algorithms, the paper's Algorithm 1).
 
-Each round: collect a rollout with the current policy; take `disc_steps` discriminator steps on
-minibatches of expert and generated transitions (with SAD, plus the same loss on fresh group images
-of both); reward the rollout with the discriminator; one MAPPO update. The true reward is logged,
-never used to train.
+Each round is one iteration of the generator's own loop (`Mappo.train_iteration`) on a learned reward:
+collect a rollout with the current policy; take `disc_steps` discriminator steps on minibatches of expert
+and generated transitions (with SAD, plus the same loss on fresh group images of both); reward the rollout
+with the discriminator; one MAPPO update. The true reward is logged, never used to train.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,7 +23,7 @@ from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import Discriminator, DiscriminatorSpec, make_discriminator
 from sgf_cli.marl.mappo import Mappo, MappoConfig, Rollout
 
-CHECKPOINT_FORMAT = "sgf-irl/1"
+CHECKPOINT_FORMAT = "sgf-irl/2"  # /1 kept its own round count and log beside the generator's
 
 
 @dataclass(frozen=True)
@@ -59,8 +61,6 @@ class AdversarialTrainer:
         init = torch.Generator().manual_seed(self.seed + 99)  # the stream torch.manual_seed(seed + 99) starts
         self.disc: Discriminator = make_discriminator(task, cfg.disc, init).to(self.device)
         self.opt = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc_lr)
-        self.history: list[dict[str, float]] = []
-        self._last_return = math.nan
 
     @property
     def uses_logp(self) -> bool:
@@ -88,53 +88,41 @@ class AdversarialTrainer:
                 sums[k] = sums.get(k, 0.0) + v
         return {f"disc_{k}": v / self.cfg.disc_steps for k, v in sums.items()}
 
-    @torch.no_grad()
-    def rewards(self, generated: TransitionBatch, shape: torch.Size) -> torch.Tensor:
-        logp = self.logp(generated.obs, generated.action) if self.uses_logp else None
-        return self.disc.policy_reward(generated, logp).reshape(shape)
+    def reward(self, rollout: Rollout, clock: Callable[[], float] = time.perf_counter
+               ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The generator's reward of a round: the discriminator first trains on the rollout, then scores it.
+        Its stats are the discriminator's, and `disc_s`, the training's part of the loop's `reward_s`."""
+        generated = rollout_transitions(rollout)
+        t0 = clock()
+        stats = self.train_discriminator(generated)
+        stats["disc_s"] = clock() - t0
+        with torch.no_grad():
+            logp = self.logp(generated.obs, generated.action) if self.uses_logp else None
+            r = self.disc.policy_reward(generated, logp).reshape(rollout.reward.shape)
+        if not bool(torch.isfinite(r).all()):
+            raise FloatingPointError(f"discriminator reward is not finite at round {self.round + 1}")
+        return r, stats
 
     @property
     def round(self) -> int:
         """Rounds trained: one MAPPO update each, so the generator's iteration count."""
         return self.mappo.iteration
 
-    def train_round(self, clock: Callable[[], float] | None = None) -> dict[str, float]:
-        """One round; with a `clock` (e.g. time.process_time) the stats also hold each phase's time (`sgf bench
-        train` reads them)."""
-        tick = clock or (lambda: 0.0)
-        t0 = tick()
-        rollout = self.mappo.collect()
-        t1 = tick()
-        generated = rollout_transitions(rollout)
-        dstats = self.train_discriminator(generated)
-        t2 = tick()
-        r = self.rewards(generated, rollout.reward.shape)
-        if not bool(torch.isfinite(r).all()):
-            raise FloatingPointError(f"discriminator reward is not finite at round {self.round + 1}")
-        t3 = tick()
-        gstats = self.mappo.update(rollout, r)
-        self.mappo.iteration += 1
-        t4 = tick()
-        if rollout.episode_returns.numel():  # episodes may span rollouts: keep the latest finished ones
-            self._last_return = float(rollout.episode_returns.mean())
-        ret = self._last_return
-        stats = {
-            "round": float(self.round), **dstats,
-            "reward_mean": float(r.mean()), "reward_std": float(r.std()),
-            "true_return": ret, "true_reward_mean": float(rollout.reward.mean()),
-            **{f"gen_{k}": v for k, v in gstats.items() if k not in ("reward_mean",)},
-        }
-        if clock is not None:
-            stats.update(collect_s=t1 - t0, disc_s=t2 - t1, reward_s=t3 - t2, update_s=t4 - t3)
-        self.history.append(stats)
-        return stats
+    @property
+    def history(self) -> list[dict[str, float]]:
+        """The generator's log, a round per entry: the discriminator's stats among the generator's."""
+        return self.mappo.history
+
+    def train_round(self, clock: Callable[[], float] = time.perf_counter) -> dict[str, float]:
+        """One round: the generator's iteration on the learned reward, its phases timed by `clock` (`sgf bench
+        train` passes time.process_time)."""
+        return self.mappo.train_iteration(functools.partial(self.reward, clock=clock), clock)
 
     # -- resuming ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
+        """The generator's state (its counters and log among it), the discriminator's, its optimiser's and stream."""
         return {"format": CHECKPOINT_FORMAT, "mappo": self.mappo.state_dict(), "disc": self.disc.state_dict(),
-                "opt": self.opt.state_dict(), "rng": self.generator.get_state(), "round": self.round,
-                "last_return": self._last_return,
-                "history": [dict(h) for h in self.history]}
+                "opt": self.opt.state_dict(), "rng": self.generator.get_state()}
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         if d.get("format") != CHECKPOINT_FORMAT:
@@ -143,5 +131,3 @@ class AdversarialTrainer:
         self.disc.load_state_dict(d["disc"])
         self.opt.load_state_dict(d["opt"])
         self.generator.set_state(d["rng"])
-        self._last_return = float(d["last_return"])
-        self.history = [dict(h) for h in d["history"]]

@@ -1,12 +1,12 @@
 """MAPPO on the batched vector env, with the reward left pluggable.
 
-One iteration is `collect()` then `update(rollout, rewards)`. The expert trainer passes the task's
-true reward (`train_iteration()`); the IRL trainer collects, trains its discriminator on the
-rollout, and passes the discriminator's rewards:
+`train_iteration(reward_fn)` is the one training loop: `collect()`, then `reward_fn(rollout)`, then
+`update(rollout, rewards)`, counted and logged in `history`. The expert trainer passes the task's true
+reward (the default), the IRL trainer its learned one (which first trains the discriminator on the
+rollout), retrain a frozen learned one:
 
     trainer = Mappo(task, MappoConfig(num_envs=64, rollout_steps=100), seed=0)
-    rollout = trainer.collect()                     # Rollout, time-major [T, B, ...]
-    stats = trainer.update(rollout, rewards)        # rewards [T, B, N]
+    stats = trainer.train_iteration(reward_fn)      # reward_fn(rollout) -> (rewards [T, B, N], its own stats)
     trainer.state_dict() / load_state_dict(...)     # everything to resume bit for bit
 
 The details that matter (marlbenchmark/on-policy): shared actor, centralised per-agent critic,
@@ -17,9 +17,8 @@ bootstraps from the value of the final state (on-policy treats it as terminal: w
 Normalisers are updated after the PPO epochs, from the rollout just used: during collection and
 the update the actor is one fixed function, so the first epoch's ratio is exactly 1.
 
-`update` does not advance `iteration`: `train_iteration` does, and a caller driving collect/update
-itself increments `trainer.iteration` (critic_warmup counts it). Rollout.logp is of the raw
-Gaussian sample `actions`; the env applied `applied_actions` (clipped).
+`update` does not advance `iteration` (critic_warmup counts it): `train_iteration` does. Rollout.logp
+is of the raw Gaussian sample `actions`; the env applied `applied_actions` (clipped).
 """
 
 from __future__ import annotations
@@ -103,11 +102,13 @@ class Rollout:
         return self.terminated | self.truncated
 
 
-RewardFn = Callable[[Rollout], torch.Tensor]
+# A rollout's rewards [T, B, N] and the reward's own stats for the iteration's log (a learned reward's
+# discriminator losses, say; the true reward has none).
+RewardFn = Callable[[Rollout], tuple[torch.Tensor, dict[str, float]]]
 
 
-def true_reward(rollout: Rollout) -> torch.Tensor:
-    return rollout.reward
+def true_reward(rollout: Rollout) -> tuple[torch.Tensor, dict[str, float]]:
+    return rollout.reward, {}
 
 
 class Mappo:
@@ -238,7 +239,7 @@ class Mappo:
         stats = {k: v / max(count, 1) for k, v in sums.items()}
         stats.update(entropy=float(self.actor.entropy().detach()) / self.task.act_dim,
                      action_std=float(self.actor.log_std.detach().exp().mean()), explained_variance=explained,
-                     reward_mean=float(rewards.mean()))
+                     reward_mean=float(rewards.mean()), reward_std=float(rewards.std()))
         return stats
 
     def _randn(self, shape: torch.Size) -> torch.Tensor:
@@ -266,28 +267,31 @@ class Mappo:
             clipped = float(((ratio - 1).abs() > cfg.clip).float().mean())
         return pg, 0.5 * err.mean(), kl, clipped
 
-    def train_iteration(self, reward_fn: RewardFn | None = None) -> dict[str, float]:
-        """collect + update with reward_fn(rollout) (default: the true reward); returns the stats,
-        also appended to `history`."""
-        t0 = time.perf_counter()
+    def train_iteration(self, reward_fn: RewardFn = true_reward,
+                        clock: Callable[[], float] = time.perf_counter) -> dict[str, float]:
+        """One iteration on reward_fn's rewards; returns the stats (the reward's own among them, each phase
+        timed by `clock`), also appended to `history`."""
+        t0 = clock()
         rollout = self.collect()
-        t1 = time.perf_counter()
-        rewards = (reward_fn or true_reward)(rollout)
+        t1 = clock()
+        rewards, reward_stats = reward_fn(rollout)
+        t2 = clock()
         stats = self.update(rollout, rewards)
-        t2 = time.perf_counter()
+        t3 = clock()
         self.iteration += 1
-        if rollout.episode_returns.numel():
+        if rollout.episode_returns.numel():  # episodes may span rollouts: keep the latest finished ones
             self._last_return = float(rollout.episode_returns.mean())
         steps = self.cfg.rollout_steps * self.cfg.num_envs
+        stats.update(reward_stats)
         stats.update(
             iteration=float(self.iteration), env_steps=float(self.env_steps),
             episode_return=self._last_return, episodes=float(rollout.episode_returns.numel()),
             capture_rate=float(rollout.episode_terminated.float().mean()) if rollout.episode_terminated.numel()
             else math.nan,
             true_reward_mean=float(rollout.reward.mean()),
-            env_steps_per_s=steps / max(t2 - t0, 1e-9),
-            agent_steps_per_s=steps * self.task.n_agents / max(t2 - t0, 1e-9),
-            collect_s=t1 - t0, update_s=t2 - t1,
+            env_steps_per_s=steps / max(t3 - t0, 1e-9),
+            agent_steps_per_s=steps * self.task.n_agents / max(t3 - t0, 1e-9),
+            collect_s=t1 - t0, reward_s=t2 - t1, update_s=t3 - t2,
         )
         self.history.append(stats)
         return stats

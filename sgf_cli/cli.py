@@ -11,13 +11,16 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from sgf_cli import logs
 from sgf_cli.errors import Interrupted, SafetyStop, SgfError
 from sgf_cli.help_params import Typer
+
+if TYPE_CHECKING:
+    from sgf_cli.config import Params, TaskConfig
 
 logger = logging.getLogger("sgf_cli.cli")  # by name: `python -m sgf_cli.cli` runs it as __main__
 HELP = {"help_option_names": ["-h", "--help"]}
@@ -68,28 +71,21 @@ ForceOpt = Annotated[bool, typer.Option(
     "--force", help="Replace an --out folder that sgf did not write (never one that is or holds an input).")]
 
 
-def _params(path: Path | None) -> Path | None:
-    """The params file to read, checked whole (every section, key and type) before any work."""
-    from sgf_cli.config import params_path
+def _params(path: Path | None, sets: list[str] | None) -> Params:
+    """The command's params (the file and --set), read and checked whole before any work: the one Params it
+    hands to the stages."""
+    from sgf_cli.config import Params, params_path
 
     path = params_path(path)
-    key = (str(path.resolve()), path.stat().st_mtime_ns) if path is not None and path.is_file() else None
-    if path is not None and key not in _VALIDATED:
-        from sgf_cli.config import validate_file
-
-        validate_file(path)
-        _VALIDATED.add(key)
-        logger.debug("params: %s checked", path)
-    return path
+    p = Params.read(path, sets)
+    logger.debug("params: %s checked", path)
+    return p
 
 
-_VALIDATED: set[tuple[str, int] | None] = set()  # files checked in this process (path, mtime)
+def _task_cfg(p: Params, task: str | None, n_agents: int | None) -> TaskConfig:
+    from sgf_cli.config import TaskConfig
 
-
-def _task_cfg(params: Path | None, sets: list[str] | None, task: str | None, n_agents: int | None):
-    from sgf_cli.config import TaskConfig, load
-
-    return load(TaskConfig, "task", _params(params), sets, name=task, n_agents=n_agents)
+    return p.section(TaskConfig, name=task, n_agents=n_agents)
 
 
 # --- foundations -------------------------------------------------------------------------------
@@ -109,7 +105,7 @@ def rollout(
     """Run a policy on the true reward and print its return (a quick look at a task)."""
     from stages import rollout as stage
 
-    stage.run(_task_cfg(params, set_, task, n_agents), policy=policy, episodes=episodes, seed=seed)
+    stage.run(_task_cfg(_params(params, set_), task, n_agents), policy=policy, episodes=episodes, seed=seed)
 
 
 @app.command()
@@ -148,8 +144,8 @@ def render(
         stage.run_demos(demos, episode, out, steps=steps, every=every, fps=fps, dpi=dpi)
         return
     named = task is not None or n_agents is not None
-    stage.run_policies(_task_cfg(params, set_, task, n_agents), policy or [], out, prefer_file=not named, seed=seed,
-                       steps=steps, every=every, fps=fps, dpi=dpi)
+    stage.run_policies(_task_cfg(_params(params, set_), task, n_agents), policy or [], out, prefer_file=not named,
+                       seed=seed, steps=steps, every=every, fps=fps, dpi=dpi)
 
 
 @bench_app.command("envs")
@@ -209,7 +205,7 @@ def bench_train(
         ns = [int(x) for x in items(agents, "5,10,20")]
     except ValueError:
         raise SgfError(f"agents: expected integers, got {agents!r}") from None
-    stage.run_train(items(task, "rendezvous,pursuit,vicsek"), ns, rounds, warmup, _params(params), set_, csv_out,
+    stage.run_train(items(task, "rendezvous,pursuit,vicsek"), ns, _params(params, set_), rounds, warmup, csv_out,
                     threads=threads or None)
 
 
@@ -239,12 +235,12 @@ def train_expert(
 
     MAPPO starts from a DAgger fit to the task's teacher law (train_expert.warm_start: pursuit's
     cornering law, else the scripted one) and fine-tunes it on the true reward."""
-    from sgf_cli.config import TrainExpertConfig, load
+    from sgf_cli.config import TrainExpertConfig
     from stages import train_expert as stage
 
-    cfg = load(TrainExpertConfig, "train_expert", _params(params), set_, expert=expert, iterations=iterations,
-               seed=seed)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, out, resume=resume, force=force)
+    p = _params(params, set_)
+    cfg = p.section(TrainExpertConfig, expert=expert, iterations=iterations, seed=seed)
+    stage.run(_task_cfg(p, task, n_agents), cfg, out, resume=resume, force=force)
 
 
 @app.command()
@@ -268,12 +264,12 @@ def collect(
 ) -> None:
     """Roll out an expert for whole episodes and write its joint transitions, with the task, N, layouts,
     group and producer in the file's metadata."""
-    from sgf_cli.config import CollectConfig, load
+    from sgf_cli.config import CollectConfig
     from stages import collect as stage
 
-    cfg = load(CollectConfig, "collect", _params(params), set_, expert=expert, episodes=episodes, seed=seed,
-               with_obs=with_obs)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, out)
+    p = _params(params, set_)
+    cfg = p.section(CollectConfig, expert=expert, episodes=episodes, seed=seed, with_obs=with_obs)
+    stage.run(_task_cfg(p, task, n_agents), cfg, out)
 
 
 @app.command()
@@ -299,11 +295,12 @@ def augment(
 ) -> None:
     """SGDA: write every row under every element of the group (|G| x the rows; the g column says which,
     the source column links each image to its source row) with the provenance in the metadata."""
-    from sgf_cli.config import AugmentConfig, load
+    from sgf_cli.config import AugmentConfig
     from stages import augment as stage
 
-    cfg = load(AugmentConfig, "augment", _params(params), set_, group=group, approximate=approximate, check=check)
-    expect = _task_cfg(params, set_, task, n_agents) if task is not None or n_agents is not None else None
+    p = _params(params, set_)
+    cfg = p.section(AugmentConfig, group=group, approximate=approximate, check=check)
+    expect = _task_cfg(p, task, n_agents) if task is not None or n_agents is not None else None
     stage.run(cfg, in_, out, expect)
 
 
@@ -343,14 +340,14 @@ def train(
 ) -> None:
     """Learn a reward and a policy from demonstrations: MA-GAIL or MA-AIRL with a MAPPO generator, with
     SGDA (augmented demos) and SAD (symmetry-aware discriminator). S-MA-AIRL is --sgda --sad."""
-    from sgf_cli.config import TrainConfig, load
+    from sgf_cli.config import TrainConfig
     from stages import train as stage
 
-    cfg = load(TrainConfig, "train", _params(params), set_, algo=algo, sgda=sgda, sad=sad, n_demos=n_demos,
-               demo_unit=demo_unit, iterations=iterations, plateau_window=plateau_window,
-               disc_steps=disc_steps, disc_batch=disc_batch,
-               num_envs=num_envs, seed=seed)
-    expect = _task_cfg(params, set_, task, n_agents) if task is not None or n_agents is not None else None
+    p = _params(params, set_)
+    cfg = p.section(TrainConfig, algo=algo, sgda=sgda, sad=sad, n_demos=n_demos, demo_unit=demo_unit,
+                    iterations=iterations, plateau_window=plateau_window, disc_steps=disc_steps,
+                    disc_batch=disc_batch, num_envs=num_envs, seed=seed)
+    expect = _task_cfg(p, task, n_agents) if task is not None or n_agents is not None else None
     stage.run(expect, cfg, demos, out, resume=resume, force=force)
 
 
@@ -375,11 +372,10 @@ def retrain(
     """Train a fresh MAPPO policy on the frozen reward a `sgf train` run learned (no discriminator update, no
     demonstration) with the train section's generator keys; `sgf evaluate --model OUT` scores it on the true
     reward. What IRL gives that imitation does not: a reward that teaches from scratch."""
-    from sgf_cli.config import TrainConfig, load
+    from sgf_cli.config import TrainConfig
     from stages import retrain as stage
 
-    cfg = load(TrainConfig, "train", _params(params), set_, iterations=iterations, seed=seed,
-               retrain_reward=reward_form)
+    cfg = _params(params, set_).section(TrainConfig, iterations=iterations, seed=seed, retrain_reward=reward_form)
     stage.run(cfg, reward, out, n_agents=n_agents, force=force)
 
 
@@ -400,11 +396,10 @@ def evaluate(
 ) -> None:
     """True return of a learned policy beside the expert and a random policy, the normalised score, and how
     well the learned reward explains the true one (correlations, reward landscape), and a clip to watch."""
-    from sgf_cli.config import EvaluateConfig, load
+    from sgf_cli.config import EvaluateConfig
     from stages import evaluate as stage
 
-    cfg = load(EvaluateConfig, "evaluate", _params(params), set_, episodes=episodes, seed=seed, expert=expert,
-               clip=clip)
+    cfg = _params(params, set_).section(EvaluateConfig, episodes=episodes, seed=seed, expert=expert, clip=clip)
     stage.run(None, cfg, model, out, force=force)
 
 
@@ -426,12 +421,12 @@ FaultOpt = Annotated[list[str] | None, typer.Option(
     "socket-loss, times in s since the first command (repeatable).")]
 
 
-def _deploy_cfg(params, set_, **flags):
-    from sgf_cli.config import DeployConfig, load
+def _deploy_cfg(p: Params, **flags):
+    from sgf_cli.config import DeployConfig
 
     if flags.get("url") is not None and flags.get("backend") is None:
         flags["backend"] = "rosbridge"  # an explicit URL means a bridge, whatever params.yaml's backend says
-    return load(DeployConfig, "deploy", _params(params), set_, **flags)
+    return p.section(DeployConfig, **flags)
 
 
 @app.command()
@@ -449,10 +444,10 @@ def export(
     """policy.pt -> policy.onnx (embedded weights, dynamic batch and agent axes, raw observations in, mean
     actions out) + policy.json (layouts, normalisation, action box, dynamics, roles, arena, sha256 of both
     files, task, recorded input/output pairs), checked with onnxruntime before writing."""
-    from sgf_cli.config import ExportConfig, load
+    from sgf_cli.config import ExportConfig
     from stages import export as stage
 
-    cfg = load(ExportConfig, "export", _params(params), set_, pairs=pairs, seed=seed)
+    cfg = _params(params, set_).section(ExportConfig, pairs=pairs, seed=seed)
     stage.run(cfg, policy, out, force=force)
 
 
@@ -500,11 +495,12 @@ def deploy(
         return
     from stages import deploy as stage
 
-    cfg = _deploy_cfg(params, set_, backend=backend, url=url, robots=robots, config=config, duration=duration,
-                      rate=rate, arm=arm, heading_test=heading_test, seed=seed)
+    p = _params(params, set_)
+    cfg = _deploy_cfg(p, backend=backend, url=url, robots=robots, config=config, duration=duration, rate=rate,
+                      arm=arm, heading_test=heading_test, seed=seed)
     # An export says which task, N and roles it plays; params.yaml's task only for the built-in policies.
     named = task is not None or n_agents is not None or policy in stage.BUILTIN
-    stage.run(_task_cfg(params, set_, task, n_agents) if named else None, cfg, policy, out, fault, force=force)
+    stage.run(_task_cfg(p, task, n_agents) if named else None, cfg, policy, out, fault, force=force)
 
 
 @deploy_app.command("check")
@@ -528,8 +524,9 @@ def deploy_check(
     command-to-pose latency. Exit 2 naming every problem."""
     from stages import deploy as stage
 
-    cfg = _deploy_cfg(params, set_, backend=backend, url=url, robots=robots, config=config, arm=arm)
-    stage.run_check(_task_cfg(params, set_, task, n_agents), cfg, listen, out)
+    p = _params(params, set_)
+    cfg = _deploy_cfg(p, backend=backend, url=url, robots=robots, config=config, arm=arm)
+    stage.run_check(_task_cfg(p, task, n_agents), cfg, listen, out)
 
 
 @app.command()
@@ -564,8 +561,8 @@ def standin(
     from stages import standin as stage
 
     sim = SimParams(noise_pos=noise, pose_latency=pose_latency, cmd_latency=cmd_latency)
-    stage.run(_task_cfg(params, set_, task, n_agents), robots, config, host, port, seed, mocap_rate, fault, log,
-              duration, drive, sim)
+    stage.run(_task_cfg(_params(params, set_), task, n_agents), robots, config, host, port, seed, mocap_rate, fault,
+              log, duration, drive, sim)
 
 
 @app.command()
@@ -589,8 +586,9 @@ def record(
     the task's point-mass dynamics, the commands kept as an extra column; metadata marks it as recorded."""
     from stages import record as stage
 
-    cfg = _deploy_cfg(params, set_, backend="rosbridge", url=url, robots=robots, config=config)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, duration, out, smooth)
+    p = _params(params, set_)
+    cfg = _deploy_cfg(p, backend="rosbridge", url=url, robots=robots, config=config)
+    stage.run(_task_cfg(p, task, n_agents), cfg, duration, out, smooth)
 
 
 @bench_app.command("deploy")
@@ -632,7 +630,7 @@ def cell(
     dvc.yaml's grid stages run this; `sgf sweep` runs the same code."""
     from stages import cell as stage
 
-    stage.run(stage.make_cell(root, task, n_agents, demos, algo, variant, seed), _params(params), set_)
+    stage.run(stage.make_cell(root, task, n_agents, demos, algo, variant, seed), _params(params, set_))
 
 
 @app.command()
@@ -658,19 +656,18 @@ def sweep(
     """Run the grid's teams (expert, demos, augmented demos) and cells in parallel, writing exactly what
     dvc.yaml's grid stages write. A failing job is reported with its error and the others go on; a rerun
     skips complete cells and redoes half-written or stale ones. Exits 1 if any job failed."""
-    from sgf_cli.config import SweepConfig, load
+    from sgf_cli.config import SweepConfig
     from stages import sweep as stage
 
-    p = _params(params)
-    sets = [*(set_ or []), *(["paper.extent=[full]"] if paper else [])]
-    cfg = load(SweepConfig, "sweep", p, sets, backend=backend, address=address, jobs=jobs, threads=threads)
+    p = _params(params, [*(set_ or []), *(["paper.extent=[full]"] if paper else [])])
+    cfg = p.section(SweepConfig, backend=backend, address=address, jobs=jobs, threads=threads)
     cells = None
     if study:
         from stages import study as study_stage
 
-        cells = study_stage.cells(p, sets)
-    result = stage.run(p, sets, cfg, match=(lambda i: match in i) if match else None, force=force,
-                       dry_run=dry_run, cells=cells)
+        cells = study_stage.cells(p)
+    result = stage.run(p, cfg, match=(lambda i: match in i) if match else None, force=force, dry_run=dry_run,
+                       cells=cells)
     if result.failed:
         raise typer.Exit(1)
 
@@ -691,11 +688,10 @@ def report(
     ablation, the agent-count and real-robot tables, as Markdown. Each cell: our mean ± std over seeds, the
     paper's value, and whether the paper's direction holds: only at p < 0.05 by a one-sided Mann-Whitney test,
     Holm-corrected over all the report's comparisons, else 'not shown' with the effect and its 95% CI."""
-    from sgf_cli.config import ReportConfig, load
+    from sgf_cli.config import ReportConfig
     from stages import report as stage
 
-    p = _params(params)
-    cfg = load(ReportConfig, "report", p, set_, paper=paper_csv)
+    cfg = _params(params, set_).section(ReportConfig, paper=paper_csv)
     stage.run(cfg, inputs or stage.default_inputs(), out, force=force)
 
 
@@ -718,10 +714,10 @@ def study(
     seeds, log axis), demos to 90% of the expert, the symmetry multiplier, the reward recovery, and the
     claims tested at the confirmatory M (one-sided Mann-Whitney, Holm). Run the cells with `sgf sweep
     --study`."""
-    from sgf_cli.config import StudyConfig, load
+    from sgf_cli.config import StudyConfig
     from stages import study as stage
 
-    cfg = load(StudyConfig, "study", _params(params), set_)
+    cfg = _params(params, set_).section(StudyConfig)
     if choose_plateau:
         if not inputs:  # study.root holds the test seeds, on which nothing may be chosen
             raise SgfError("study --choose-plateau: name the folder of the validation seeds' cells (e.g. "

@@ -1,16 +1,19 @@
 """Typed parameter models, one per params.yaml section, overridable from the command line.
 
 Precedence, lowest first: the dataclass defaults, params.yaml, `--set section.key=value`, explicit
-flags. An unknown key or a value of the wrong type fails before any work, naming the key.
+flags. The file and the --set overrides are read once, into a `Params` the CLI hands to the stages; an
+unknown key or a value of the wrong type fails there, before any work, naming the key.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import types
 import typing
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -337,33 +340,30 @@ SECTIONS: dict[str, type] = {
 }
 
 
-_PARSED: dict[str, dict[str, Any]] = {}  # the file's text -> its parse
+SECTION_OF: dict[type, str] = {cls: name for name, cls in SECTIONS.items()}
 
 
 def read_params(path: str | Path | None) -> dict[str, Any]:
-    """The whole params file as a dict ({} when no file is given). Each text is parsed once: planning the
-    paper's grid loads sections of the file thousands of times."""
+    """The whole params file as a dict ({} when no file is given)."""
     if path is None:
         return {}
     p = Path(path)
     if not p.is_file():
         raise SgfError(f"params: no such file {str(p)!r}")
     try:
-        key = p.read_text()
+        text = p.read_text()
     except UnicodeDecodeError:
         raise SgfError(f"params: {p} is not a text file (not UTF-8)") from None
-    if key not in _PARSED:
-        try:
-            data = yaml.safe_load(key) or {}
-        except yaml.YAMLError as e:
-            raise SgfError(f"params: {p} is not valid YAML ({str(e).splitlines()[0]})") from None
-        if not isinstance(data, dict):
-            raise SgfError(f"params: {p} must hold a mapping of sections")
-        _PARSED[key] = data
-    return copy.deepcopy(_PARSED[key])
+    try:
+        data = yaml.safe_load(text) or {}
+    except yaml.YAMLError as e:
+        raise SgfError(f"params: {p} is not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise SgfError(f"params: {p} must hold a mapping of sections")
+    return data
 
 
-def parse_sets(sets: list[str] | None) -> dict[str, dict[str, Any]]:
+def parse_sets(sets: Sequence[str] | None) -> dict[str, dict[str, Any]]:
     """['train.n_demos=300', 'task.params.r_c=30'] -> {'train': {'n_demos': 300}, 'task': {'params': {'r_c': 30}}};
     values parsed as YAML scalars (or flow collections: task.params={max_steps: 50})."""
     out: dict[str, dict[str, Any]] = {}
@@ -388,7 +388,7 @@ def parse_sets(sets: list[str] | None) -> dict[str, dict[str, Any]]:
 def build(cls: type[T], section: str, *layers: dict[str, Any] | None) -> T:
     """Merge the layers (lowest first) over the defaults of `cls`, checking every key and type."""
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     values: dict[str, Any] = {}
     for layer in layers:
         for key, value in (layer or {}).items():
@@ -403,6 +403,11 @@ def build(cls: type[T], section: str, *layers: dict[str, Any] | None) -> T:
     return cls(**values)
 
 
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
 def params_path(path: Path | None) -> Path | None:
     """The params file a command reads: --params, else ./params.yaml where there is one."""
     if path is None and Path("params.yaml").is_file():
@@ -410,33 +415,47 @@ def params_path(path: Path | None) -> Path | None:
     return path
 
 
-def load(cls: type[T], section: str, params_file: str | Path | None, sets: list[str] | None = None,
-         **flags: Any) -> T:
-    """The config of one section from params.yaml, then --set, then explicit flags."""
-    data = read_params(params_file)
-    sec = data.get(section) or {}
-    if not isinstance(sec, dict):
-        raise SgfError(f"{section}: must be a mapping in the params file")
-    set_layer = parse_sets(sets)
-    for s in set_layer:
-        if s not in SECTIONS:
-            raise SgfError(f"--set: unknown section {s!r}; known: {', '.join(SECTIONS)}")
-        for key in set_layer[s]:  # every --set names a real key, whichever section this command reads
-            if key not in {f.name for f in dataclasses.fields(SECTIONS[s])}:
-                raise SgfError(f"--set {s}.{key}: unknown parameter; known: "
-                               f"{', '.join(f.name for f in dataclasses.fields(SECTIONS[s]))}")
-    return build(cls, section, sec, set_layer.get(section), flags)
+@dataclass(frozen=True)
+class Params:
+    """The params file and the --set overrides, checked whole on creation (every section, key and type), so a
+    typo stops any command before it starts. Made once at the edge (the CLI) and handed down: every stage
+    takes its sections from it, and none reads a file."""
 
+    file: dict[str, Any] = field(default_factory=dict)  # the file's sections, as read
+    sets: tuple[str, ...] = ()  # section.key=value, lowest first
+    _layer: dict[str, dict[str, Any]] = field(init=False, repr=False, compare=False)
 
-def validate_file(params_file: str | Path) -> None:
-    """Check every section of a params file (unknown sections and keys, types) before any work."""
-    data = read_params(params_file)
-    for section, body in data.items():
-        if section not in SECTIONS:
-            raise SgfError(f"{section}: unknown section in {params_file}; known: {', '.join(SECTIONS)}")
-        if body is not None and not isinstance(body, dict):
-            raise SgfError(f"{section}: must be a mapping in the params file, got {body!r}")
-        build(SECTIONS[section], section, body)
+    def __post_init__(self) -> None:
+        layer = parse_sets(self.sets)
+        for s, keys in layer.items():
+            if s not in SECTIONS:
+                raise SgfError(f"--set: unknown section {s!r}; known: {', '.join(SECTIONS)}")
+            known = [f.name for f in dataclasses.fields(SECTIONS[s])]
+            for key in keys:  # every --set names a real key, whichever section a command reads
+                if key not in known:
+                    raise SgfError(f"--set {s}.{key}: unknown parameter; known: {', '.join(known)}")
+        for s, body in self.file.items():
+            if s not in SECTIONS:
+                raise SgfError(f"{s}: unknown section in the params file; known: {', '.join(SECTIONS)}")
+            if body is not None and not isinstance(body, dict):
+                raise SgfError(f"{s}: must be a mapping in the params file, got {body!r}")
+        object.__setattr__(self, "_layer", layer)
+        for cls in SECTIONS.values():
+            self.section(cls)
+
+    @classmethod
+    def read(cls, path: str | Path | None, sets: Sequence[str] | None = None) -> Params:
+        """A params file (None: the built-in defaults) with --set overrides."""
+        return cls(read_params(path), tuple(sets or ()))
+
+    def section(self, cls: type[T], **flags: Any) -> T:
+        """One section's config: its defaults, then the file, then --set, then the flags given (None: not given)."""
+        name = SECTION_OF[cls]
+        return build(cls, name, copy.deepcopy(self.file.get(name)), copy.deepcopy(self._layer.get(name)), flags)
+
+    def under(self, sets: Sequence[str]) -> Params:
+        """These params with `sets` applied before their own --set (which still wins): a study task's overrides."""
+        return Params(self.file, (*sets, *self.sets)) if sets else self
 
 
 def _coerce(key: str, hint: Any, value: Any) -> Any:

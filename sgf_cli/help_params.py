@@ -2,7 +2,7 @@
 
 A flag is backed by a key when its help names it as "(section.key)" (or "(section.key; ...)"), the section and
 key exist in sgf_cli.config, and the flag defaults to None (not given: the params file's value, as every such
-flag is declared). Only when help is rendered are the values read, through config.load itself (so the
+flag is declared). Only when help is rendered are the values read, through config.Params itself (so the
 dataclass defaults, params.yaml, --params and --set given on the same command line, and the coercion are the
 command's own); a params file that is missing gives the built-in defaults, one that cannot be read gives them
 too, as "[default: X]", with a note saying why. Nothing here imports torch.
@@ -69,20 +69,22 @@ def _given(command: Any, ctx: Any) -> tuple[Path | None, list[str]]:
 def current_values(sections: set[str], params: Path | None,
                    sets: list[str]) -> tuple[dict[str, tuple[Any, str]], str | None]:
     """Each section's config now and its label ("now", or "default" where the params file or --set could not
-    be used and the built-in defaults stand in), and the first such error."""
-    from sgf_cli.config import SECTIONS, load, params_path
+    be used and the built-in defaults stand in), and the first such error. Each section is read on its own,
+    so a bad key in one leaves the others "now"."""
+    from sgf_cli.config import SECTIONS, Params, params_path, read_params
 
-    params = params_path(params)
     now, note = {}, None
+    try:
+        data, label = read_params(params_path(params)), "now"
+    except Exception as e:  # noqa: BLE001 -- help must render whatever the file holds
+        data, label, note = {}, "default", str(e)
     for section in sorted(sections):
+        cls, own = SECTIONS[section], tuple(s for s in sets if s.startswith(f"{section}."))
         try:
-            now[section] = load(SECTIONS[section], section, params, sets), "now"
-        except Exception as e:  # noqa: BLE001 -- help must render whatever the file holds
+            now[section] = Params({section: data.get(section)}, own).section(cls), label
+        except Exception as e:  # noqa: BLE001
             note = note or str(e)
-            try:
-                now[section] = load(SECTIONS[section], section, None), "default"
-            except Exception:  # noqa: BLE001
-                continue
+            now[section] = Params().section(cls), "default"
     return now, note
 
 

@@ -15,6 +15,7 @@ import typer
 
 from sgf_cli.bench.envs import CLOCKS, EnvSpeed, bench_envs, keep_freed_memory
 from sgf_cli.bench.train import TrainCost
+from sgf_cli.config import Params
 from sgf_cli.envs import TASKS
 from sgf_cli.errors import SgfError
 from sgf_cli.logs import progress
@@ -119,14 +120,13 @@ def format_train_table(rows: Sequence[TrainCost]) -> str:
     return "\n".join(lines)
 
 
-def run_train(tasks: Sequence[str], agents: Sequence[int], rounds: int = 3, warmup: int = 1,
-              params_file: str | Path | None = None, sets: list[str] | None = None, out: Path | None = None,
-              threads: int | None = 1) -> list[TrainCost]:
+def run_train(tasks: Sequence[str], agents: Sequence[int], params: Params, rounds: int = 3, warmup: int = 1,
+              out: Path | None = None, threads: int | None = 1) -> list[TrainCost]:
     """Time the train section's loop (params.yaml, then --set) on every task x N, print the table, optionally
     write it as CSV. The expert side is M scripted transitions (train.n_demos, train.demo_unit), under the
     augment section's group when train.sgda is on, as `sgf train` would read them from a file."""
     from sgf_cli.bench.train import bench_train, expert_batch
-    from sgf_cli.config import AugmentConfig, TaskConfig, TrainConfig, load, make_task
+    from sgf_cli.config import AugmentConfig, TaskConfig, TrainConfig, make_task
     from sgf_cli.envs import TaskParamError
     from sgf_cli.symmetry import parse_group
     from stages.train import settings, variant_of
@@ -136,10 +136,10 @@ def run_train(tasks: Sequence[str], agents: Sequence[int], rounds: int = 3, warm
         raise SgfError(f"rounds: must be at least 1, got {rounds}")
     if warmup < 0:
         raise SgfError(f"warmup: must not be negative, got {warmup}")
-    cfg = load(TrainConfig, "train", params_file, sets)
+    cfg = params.section(TrainConfig)
     s = settings(cfg)
     mappo, adv = s.mappo, s.adv
-    aug = load(AugmentConfig, "augment", params_file, sets)
+    aug = params.section(AugmentConfig)
     try:
         group = parse_group(aug.group) if cfg.sgda else None
     except ValueError as e:
@@ -156,7 +156,7 @@ def run_train(tasks: Sequence[str], agents: Sequence[int], rounds: int = 3, warm
     with progress(total=len(tasks) * len(agents), desc="bench train", unit="row", leave=False) as bar:
         for name in tasks:
             for n in agents:
-                task = make_task(load(TaskConfig, "task", params_file, sets, name=name, n_agents=n))
+                task = make_task(params.section(TaskConfig, name=name, n_agents=n))
                 try:
                     if group is not None:
                         task.require_symmetry(group, aug.approximate)

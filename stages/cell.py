@@ -35,11 +35,11 @@ from sgf_cli.config import (
     EvaluateConfig,
     GridConfig,
     PaperConfig,
+    Params,
     StudyConfig,
     TaskConfig,
     TrainConfig,
     TrainExpertConfig,
-    load,
 )
 from sgf_cli.errors import SgfError
 from sgf_cli.methods import ADVERSARIAL, ALGOS, VARIANT_FLAGS, has_variant
@@ -214,12 +214,10 @@ def paper_teams(paper: PaperConfig, root: str = PAPER_ROOT) -> list[Team]:
     return [Team(root, t, n) for t in TASK_NAMES for n in paper.agents] if paper.extent else []
 
 
-def expand(params_file: str | Path | None, sets: list[str] | None = None) -> tuple[list[Team], list[Cell]]:
+def expand(params: Params) -> tuple[list[Team], list[Cell]]:
     """Every team and cell the params ask for (the small grid, plus the paper's and the study's when switched
     on)."""
-    grid = load(GridConfig, "grid", params_file, sets)
-    paper = load(PaperConfig, "paper", params_file, sets)
-    study = load(StudyConfig, "study", params_file, sets)
+    grid, paper, study = params.section(GridConfig), params.section(PaperConfig), params.section(StudyConfig)
     return (grid_teams(grid) + paper_teams(paper) + study_teams(study),
             grid_cells(grid) + paper_cells(paper) + study_cells(study))
 
@@ -271,35 +269,30 @@ def _hashed(x: Any) -> Any:
     return x
 
 
-def _task_cfg(params_file, sets, task: str, n: int) -> TaskConfig:
-    return load(TaskConfig, "task", params_file, sets, name=task, n_agents=n)
-
-
-def team_job(team: Team, params_file: str | Path | None, sets: list[str] | None = None) -> TeamJob:
+def team_job(team: Team, params: Params) -> TeamJob:
     """The configs `sgf train-expert/collect/augment --task T --n-agents N` get from the same params."""
-    sets = [*team.sets, *(sets or [])]
+    p = params.under(team.sets)
     return TeamJob(
         team=team,
-        task=_task_cfg(params_file, sets, team.task, team.n_agents),
-        train_expert=load(TrainExpertConfig, "train_expert", params_file, sets),
-        collect=load(CollectConfig, "collect", params_file, sets, expert=str(team.expert)),
-        augment=load(AugmentConfig, "augment", params_file, sets),
+        task=p.section(TaskConfig, name=team.task, n_agents=team.n_agents),
+        train_expert=p.section(TrainExpertConfig),
+        collect=p.section(CollectConfig, expert=str(team.expert)),
+        augment=p.section(AugmentConfig),
     )
 
 
-def cell_job(cell: Cell, params_file: str | Path | None, sets: list[str] | None = None) -> CellJob:
+def cell_job(cell: Cell, params: Params) -> CellJob:
     """The train and evaluate configs of a cell: the train section with the cell's algo, variant, M, seed."""
     sgda, sad = VARIANT_FLAGS[cell.variant]
-    team_hash = team_job(cell.team, params_file, sets).hash
-    sets = [*cell.sets, *(sets or [])]
+    p = params.under(cell.sets)
     return CellJob(
         cell=cell,
-        task=_task_cfg(params_file, sets, cell.task, cell.n_agents),
+        task=p.section(TaskConfig, name=cell.task, n_agents=cell.n_agents),
         # A cell that does not retrain ignores train.retrain_reward: at its absent value it leaves the hash be.
-        train=load(TrainConfig, "train", params_file, sets, algo=cell.algo, sgda=sgda, sad=sad,
-                   n_demos=cell.demos, seed=cell.seed, **({} if cell.retrain else {"retrain_reward": "g"})),
-        evaluate=load(EvaluateConfig, "evaluate", params_file, sets),
-        team_hash=team_hash,
+        train=p.section(TrainConfig, algo=cell.algo, sgda=sgda, sad=sad, n_demos=cell.demos, seed=cell.seed,
+                        **({} if cell.retrain else {"retrain_reward": "g"})),
+        evaluate=p.section(EvaluateConfig),
+        team_hash=team_job(cell.team, params).hash,
     )
 
 
@@ -317,9 +310,9 @@ def make_cell(root: str, task: str, n_agents: int, demos: int, algo: str, varian
 # --- running ---------------------------------------------------------------------------------------
 
 
-def run(cell: Cell, params_file: str | Path | None, sets: list[str] | None = None) -> dict[str, Any]:
+def run(cell: Cell, params: Params) -> dict[str, Any]:
     """`sgf cell`: run one cell with the params' configs and say how it did."""
-    m = run_cell(cell_job(cell, params_file, sets))
+    m = run_cell(cell_job(cell, params))
     typer.echo(f"cell {cell.id}: return {m['return_mean']:.2f} ± {m['return_std']:.2f}, normalised score "
                f"{m['normalized_score']:.2f} -> {cell.metrics}")
     return m

@@ -49,10 +49,9 @@ QUICK: dict[str, dict] = {
 
 def params_text() -> str:
     """The whole params file of the quickstart: every section and key, the budget shortened."""
-    data = {}
+    data, quick = {}, config.Params(QUICK)
     for name, cls in config.SECTIONS.items():
-        cfg = config.build(cls, name, QUICK.get(name))
-        data[name] = dataclasses.asdict(cfg)
+        data[name] = dataclasses.asdict(quick.section(cls))
     head = "# The quickstart's params (stages/quickstart.py): the defaults with a budget of minutes.\n"
     return head + yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=110)
 
@@ -100,19 +99,19 @@ def main() -> None:
     logs.configure()  # as the sgf command: the stages' notes and warnings on stderr
     t0 = time.perf_counter()
     OUT.mkdir(parents=True, exist_ok=True)
-    params = OUT / "params.yaml"
-    params.write_text(params_text())
-    config.validate_file(params)
-    grid = config.load(config.GridConfig, "grid", params)
+    params_file = OUT / "params.yaml"
+    params_file.write_text(params_text())
+    params = config.Params.read(params_file)
+    grid = params.section(config.GridConfig)
     cells = grid_cells(grid, GRID_ROOT)
     team = cells[0].team
 
     _say(f"1/4  expert, demos, D4 images, then {len(cells)} grid cells (rendezvous, N = 5, M = 100: MA-AIRL "
          f"and S-MA-AIRL, 2 seeds), {QUICK['sweep']['jobs']} at once   [sgf sweep; logs in {GRID_ROOT}/logs]")
-    typer.echo(f"     the same by hand: sgf train-expert / collect / augment --params {params} ...; "
-               f"sgf cell --params {params} --root {GRID_ROOT} --task rendezvous --n-agents 5 --demos 100 "
+    typer.echo(f"     the same by hand: sgf train-expert / collect / augment --params {params_file} ...; "
+               f"sgf cell --params {params_file} --root {GRID_ROOT} --task rendezvous --n-agents 5 --demos 100 "
                f"--algo ma-airl --variant sad --seed 0")
-    res = sweep.run(params, None, config.load(config.SweepConfig, "sweep", params), cells=cells)
+    res = sweep.run(params, params.section(config.SweepConfig), cells=cells)
     if res.failed:
         raise SgfError(f"quickstart: {len(res.failed)} jobs failed (see above and {GRID_ROOT}/logs)")
 
@@ -122,13 +121,13 @@ def main() -> None:
         cell = Cell(GRID_ROOT, team.task, team.n_agents, grid.demos[0], "ma-airl", variant, grid.seeds[0])
         exports[variant] = OUT / "export" / variant
         # force: data/quickstart is the quickstart's own (folders from before the output markers included)
-        export.run(config.load(config.ExportConfig, "export", params), str(cell.model), exports[variant], force=True)
+        export.run(params.section(config.ExportConfig), str(cell.model), exports[variant], force=True)
 
     _say("3/4  deploy each on the stand-in fleet (5 simulated Limos over rosbridge on 127.0.0.1)   "
          "[sgf standin, sgf deploy]")
     for variant, folder in exports.items():  # a process each: roslibpy's reactor runs once per process
         with standin(5, OUT / "standin" / f"{variant}.json") as url:
-            cmd = ["deploy", "--params", str(params), "--url", url, "--policy", str(folder), "--out",
+            cmd = ["deploy", "--params", str(params_file), "--url", url, "--policy", str(folder), "--out",
                    str(OUT / "deploy" / variant), "--force"]
             typer.echo(f"     sgf {' '.join(cmd)}")
             if subprocess.run([*SGF, *cmd], env=_env()).returncode != 0:

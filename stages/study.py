@@ -12,7 +12,7 @@ from typing import Any
 
 import typer
 
-from sgf_cli.config import ReportConfig, StudyConfig, load
+from sgf_cli.config import Params, ReportConfig, StudyConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import study as st
 from sgf_cli.evaluation.report import method_label, read_paper
@@ -37,9 +37,9 @@ def remake(cfg: StudyConfig, inputs: list[Path], out: Path, runs: list[dict[str,
             f"sgf study {' '.join(map(str, inputs))}{sets} --out {out}")
 
 
-def cells(params_file: str | Path | None, sets: list[str] | None) -> list[Cell]:
+def cells(params: Params) -> list[Cell]:
     """What `sgf sweep --study` runs: the study's cells alone, whatever study.extent says."""
-    return study_cells(load(StudyConfig, "study", params_file, sets, extent=["full"]))
+    return study_cells(params.section(StudyConfig, extent=["full"]))
 
 
 PLATEAU_WINDOWS = (5, 10, 15, 20, 30)

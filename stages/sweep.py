@@ -37,7 +37,7 @@ from typing import Any
 
 import typer
 
-from sgf_cli.config import SweepConfig
+from sgf_cli.config import Params, SweepConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.logs import progress
 from stages.cell import (
@@ -307,27 +307,26 @@ def _terminated(signum, frame) -> None:
 
 
 
-def plan(params_file: str | Path | None, sets: list[str] | None, match: Callable[[str], bool] | None = None,
-         force: bool = False, cells: list[Cell] | None = None) -> tuple[list[TeamJob], list[CellJob], list[CellJob]]:
+def plan(params: Params, match: Callable[[str], bool] | None = None, force: bool = False,
+         cells: list[Cell] | None = None) -> tuple[list[TeamJob], list[CellJob], list[CellJob]]:
     """(teams to make, cells to run, cells already complete) for the params' grid (or the given cells), in
     the working directory."""
     if cells is None:
-        cells = expand(params_file, sets)[1]
-    cjobs = [cell_job(c, params_file, sets) for c in cells if match is None or match(c.id)]
+        cells = expand(params)[1]
+    cjobs = [cell_job(c, params) for c in cells if match is None or match(c.id)]
     todo = [j for j in cjobs if force or cell_state(j) != "complete"]
     done = [j for j in cjobs if j not in todo]
     needed = sorted({j.cell.team for j in todo})
-    tjobs = [j for j in (team_job(t, params_file, sets) for t in needed) if not team_complete(j)]
+    tjobs = [j for j in (team_job(t, params) for t in needed) if not team_complete(j)]
     return tjobs, todo, done
 
 
-def run(params_file: str | Path | None, sets: list[str] | None, cfg: SweepConfig,
-        match: Callable[[str], bool] | None = None, force: bool = False, dry_run: bool = False,
-        cells: list[Cell] | None = None) -> SweepResult:
+def run(params: Params, cfg: SweepConfig, match: Callable[[str], bool] | None = None, force: bool = False,
+        dry_run: bool = False, cells: list[Cell] | None = None) -> SweepResult:
     """Every team and cell the params ask for (or the given cells), in the working directory (a project root,
     as for DVC)."""
     t0 = time.perf_counter()
-    tjobs, todo, done = plan(params_file, sets, match, force, cells)
+    tjobs, todo, done = plan(params, match, force, cells)
     result = SweepResult(skipped=[_name(j) for j in done])
     for j in done:
         logger.debug("skipping %s: complete", _name(j))

@@ -106,7 +106,7 @@ def test_dvc_runs_the_cells_sweep_runs(tmp_path, paper):
     stages = _resolved(tmp_path, params)
     p = tmp_path / "params.yaml"
     p.write_text(yaml.safe_dump(params))
-    teams, cells = expand(p)
+    teams, cells = expand(config.Params.read(p))
     cmds = sorted(s.cmd for s in stages.values() if s.cmd.startswith("sgf cell "))
     want = sorted(f"sgf cell --params params.yaml --root {c.root} --task {c.task} --n-agents {c.n_agents} --demos "
                   f"{c.demos} --algo {c.algo} --variant {c.variant} --seed {c.seed}" for c in cells)

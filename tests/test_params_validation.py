@@ -22,7 +22,7 @@ def _params() -> dict:
 
 
 def test_params_yaml_validates():
-    config.validate_file(PARAMS)
+    config.Params.read(PARAMS)
 
 
 def test_params_yaml_has_every_section_and_key():
@@ -58,7 +58,7 @@ def _write(tmp_path: Path, edit) -> Path:
 def test_bad_params_name_the_key(tmp_path, edit, message):
     p = _write(tmp_path, edit)
     with pytest.raises(SgfError, match=message):
-        config.validate_file(p)
+        config.Params.read(p)
 
 
 @pytest.mark.parametrize("argv", [
@@ -72,9 +72,6 @@ def test_every_command_checks_the_whole_file_first(tmp_path, monkeypatch, argv):
     """A typo in any section stops any command before it does anything, naming the key."""
     p = _write(tmp_path, lambda d: d["train"].update(n_demo=100))
     monkeypatch.chdir(tmp_path)
-    from sgf_cli import cli
-
-    cli._VALIDATED.clear()
     res = CliRunner().invoke(app, [*argv, "--params", str(p), "--set", "train.seed=1"])
     assert res.exit_code != 0
     assert isinstance(res.exception, SgfError) and "train.n_demo: unknown parameter" in str(res.exception)
@@ -82,14 +79,14 @@ def test_every_command_checks_the_whole_file_first(tmp_path, monkeypatch, argv):
 
 
 def test_set_overrides_any_key_and_checks_it():
-    grid = config.load(config.GridConfig, "grid", PARAMS, ["grid.seeds=[3, 4, 5]", "grid.demos=[300]"])
+    grid = config.Params.read(PARAMS, ["grid.seeds=[3, 4, 5]", "grid.demos=[300]"]).section(config.GridConfig)
     assert grid.seeds == [3, 4, 5] and grid.demos == [300]
     with pytest.raises(SgfError, match=r"grid.seeds\[0\]: expected an integer"):
-        config.load(config.GridConfig, "grid", PARAMS, ["grid.seeds=[x]"])
+        config.Params.read(PARAMS, ["grid.seeds=[x]"])
     with pytest.raises(SgfError, match="--set train.n_demo: unknown parameter"):
-        config.load(config.GridConfig, "grid", PARAMS, ["train.n_demo=3"])
+        config.Params.read(PARAMS, ["train.n_demo=3"])
     with pytest.raises(SgfError, match="--set: unknown section 'trian'"):
-        config.load(config.GridConfig, "grid", PARAMS, ["trian.n_demos=3"])
+        config.Params.read(PARAMS, ["trian.n_demos=3"])
 
 
 @pytest.mark.parametrize(("args", "message"), [

@@ -1,10 +1,10 @@
 """Property tests (hypothesis) of parameter coercion: the params loader (sgf_cli.config: _coerce, build,
-parse_sets, load) and the task registry's constants (get_task, make_task).
+parse_sets, Params) and the task registry's constants (get_task, make_task).
 
 Every key of every section is enumerated from SECTIONS and its type hints, and every task constant from
 TASKS and its dataclass fields, so a new section, key or task is covered without a line here. For each:
 a value of the right type round-trips (ints for floats, integral floats for ints), a value of a wrong type
-raises SgfError (TaskParamError for get_task) whose message starts with the key, and for `load` the
+raises SgfError (TaskParamError for get_task) whose message starts with the key, and for `Params` the
 layers take precedence as documented: defaults < params.yaml < --set < flags.
 """
 
@@ -23,7 +23,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from property_support import TASK_NAMES, props
 
-from sgf_cli.config import SECTIONS, TaskConfig, _coerce, build, load, make_task, parse_sets
+from sgf_cli.config import SECTIONS, Params, TaskConfig, _coerce, build, make_task, parse_sets
 from sgf_cli.envs import TASKS, TaskParamError, get_task
 from sgf_cli.errors import SgfError
 
@@ -164,10 +164,10 @@ def test_ints_beyond_the_float_range_raise_naming_the_key(key, value):
         path = Path(tmp) / "params.yaml"
         path.write_text(f"{section}:\n  {name}: {value}\n")
         with pytest.raises(SgfError, match=f"^{section}.{name}: expected a finite number"):
-            load(SECTIONS[section], section, path)
+            Params.read(path)
 
 
-# -- build, parse_sets, load -----------------------------------------------------------------------------
+# -- build, parse_sets, Params ---------------------------------------------------------------------------
 
 
 def _section_values(section: str, values: Any) -> st.SearchStrategy[dict]:
@@ -231,7 +231,7 @@ def test_load_layers_override_in_order(section, data):
         path = Path(tmp) / "params.yaml"
         path.write_text(yaml.safe_dump({section: file_v}))
         sets = [f"{section}.{k}={yaml_scalar(v)}" for k, v in set_v.items()]
-        cfg = load(SECTIONS[section], section, path, sets, **flag_v)
+        cfg = Params.read(path, sets).section(SECTIONS[section], **flag_v)
     default = SECTIONS[section]()
     for key in layers[0]:
         top = next((layer[key] for layer in (flag_v, set_v, file_v) if key in layer), None)

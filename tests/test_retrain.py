@@ -12,7 +12,7 @@ import torch
 import yaml
 from test_train import TASK, TINY, demos  # noqa: F401  (the module's demo files)
 
-from sgf_cli.config import EvaluateConfig
+from sgf_cli.config import EvaluateConfig, Params
 from sgf_cli.envs import get_task
 from sgf_cli.irl.discriminator import disc_from_payload
 from sgf_cli.irl.retrain import learned_reward
@@ -107,9 +107,9 @@ def test_a_study_cell_at_the_confirmatory_m_is_retrained(tmp_path, monkeypatch):
     params.write_text(yaml.safe_dump(p, sort_keys=False))
     from stages import study
 
-    cells = study.cells(params, None)
+    cells = study.cells(Params.read(params))
     assert [c.retrain for c in cells] == [True, False]  # only at the confirmatory M
-    res = sweep.run(params, [], SweepConfig(jobs=1), cells=cells)
+    res = sweep.run(Params.read(params), SweepConfig(jobs=1), cells=cells)
     assert not res.failed, res.failed
     m20 = json.loads(Path("st/cells/rendezvous-n3-m20-ma-gail-sad-s0/metrics.json").read_text())
     m30 = json.loads(Path("st/cells/rendezvous-n3-m30-ma-gail-sad-s0/metrics.json").read_text())
@@ -127,13 +127,12 @@ def test_the_retrain_form_rehashes_only_the_cells_that_retrain(tmp_path):
     from stages.cell import Cell, cell_job
     from stages.train import RESUMABLE
 
-    params = tmp_path / "params.yaml"
-    params.write_text("train: {iterations: 3}\n")
+    params = Params({"train": {"iterations": 3}})
     plain = Cell("st", "rendezvous", 3, 20, "ma-airl", "sad", 0)
     retrains = dc_replace(plain, retrain=True)
-    shaped = ["train.retrain_reward=shaped"]
-    assert cell_job(plain, params, shaped).hash == cell_job(plain, params).hash
-    assert cell_job(retrains, params, shaped).hash != cell_job(retrains, params).hash
+    shaped = Params(params.file, ("train.retrain_reward=shaped",))
+    assert cell_job(plain, shaped).hash == cell_job(plain, params).hash
+    assert cell_job(retrains, shaped).hash != cell_job(retrains, params).hash
     assert "retrain_reward" in RESUMABLE
 
 

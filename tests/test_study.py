@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from scipy import stats
 
-from sgf_cli.config import StudyConfig
+from sgf_cli.config import Params, StudyConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import stats as sst
 from sgf_cli.evaluation import study as st
@@ -127,16 +126,16 @@ def test_no_cells_is_one_line(tmp_path, monkeypatch, capsys):
     assert code != 0 and "no cells" in err and not (tmp_path / "pages").exists()
 
 
-def test_study_cells_carry_their_overrides(tmp_path):
-    params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({"study": {"extent": ["full"], "root": "st", "demos": {"rendezvous": [30, 100]},
-                                                "seeds": [0], "variants": ["none", "sad"]}}))
+def test_study_cells_carry_their_overrides():
+    params = Params({"study": {"extent": ["full"], "root": "st", "demos": {"rendezvous": [30, 100]}, "seeds": [0],
+                               "variants": ["none", "sad"]}})
     teams, cells = expand(params)
     mine = [c for c in cells if c.root == "st"]
     assert len(mine) == 4 and [t for t in teams if t.root == "st"][0].sets == ("train_expert.expert=scripted",)
     job = team_job(mine[0].team, params)
     assert job.train_expert.expert == "scripted"  # the study's override
-    assert team_job(mine[0].team, params, ["train_expert.expert=mappo"]).train_expert.expert == "mappo"  # --set wins
+    mappo = Params(params.file, ("train_expert.expert=mappo",))
+    assert team_job(mine[0].team, mappo).train_expert.expert == "mappo"  # --set wins
     assert cell_job(mine[0], params).team_hash == job.hash
     assert study_cells(StudyConfig()) == []  # off by default
 

@@ -14,7 +14,7 @@ import yaml
 from typer.testing import CliRunner
 
 from sgf_cli.cli import app
-from sgf_cli.config import SweepConfig
+from sgf_cli.config import Params, SweepConfig
 from stages import sweep
 from stages.cell import Cell, team_complete
 
@@ -77,13 +77,13 @@ def test_sweep_failures_reruns_and_ray_alike(tmp_path, monkeypatch):
     (project / half.model / "policy.pt").write_text("half-written")
     stamp = (project / done.metrics).stat().st_mtime_ns
     sets = ["grid.demos=[20]", "grid.variants=[none, sad]"]
-    res = sweep.run(params, sets, SweepConfig(jobs=1))
+    res = sweep.run(Params.read(params, sets), SweepConfig(jobs=1))
     assert res.skipped == [f"cell data/grid/cells/{done.id}"]
     assert res.done == [f"cell data/grid/cells/{half.id}"] and not res.failed
     assert (project / done.metrics).stat().st_mtime_ns == stamp
     assert (project / half.metrics).is_file() and (project / half.model / "policy.pt").stat().st_size > 100
     # Other training parameters make every cell stale: nothing would be skipped.
-    _, todo, complete = sweep.plan(params, [*sets, "train.iterations=3"])
+    _, todo, complete = sweep.plan(Params.read(params, [*sets, "train.iterations=3"]))
     assert len(todo) == 2 and not complete
 
     _ray_writes_what_local_wrote(project, tmp_path / "ray", monkeypatch)
@@ -102,7 +102,7 @@ def _ray_writes_what_local_wrote(project: Path, other: Path, monkeypatch) -> Non
     monkeypatch.chdir(other)
     ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
     try:
-        res = sweep.run(params, None, SweepConfig(backend="ray", jobs=2))
+        res = sweep.run(Params.read(params), SweepConfig(backend="ray", jobs=2))
     finally:
         ray.shutdown()
     assert sorted(res.done) == sorted(f"cell data/grid/cells/{c.id}" for c in GOOD) and not res.failed
@@ -174,17 +174,17 @@ def test_a_team_made_with_other_configs_is_remade(tmp_path, monkeypatch):
     project.mkdir()
     params = tiny_params(project / "params.yaml", [20], ["none"])
     monkeypatch.chdir(project)
-    assert not sweep.run(params, [], SweepConfig(jobs=1)).failed
-    teams, _, done = sweep.plan(params, [])
+    assert not sweep.run(Params.read(params), SweepConfig(jobs=1)).failed
+    teams, _, done = sweep.plan(Params.read(params))
     assert teams == [] and len(done) == 1
-    teams, todo, _ = sweep.plan(params, ["collect.episodes=4"])
+    teams, todo, _ = sweep.plan(Params.read(params, ["collect.episodes=4"]))
     assert [t.team.name for t in teams] == ["rendezvous-n3"] and len(todo) == 1
     job = teams[0]
-    assert not team_complete(job) and team_complete(sweep.team_job(job.team, params))
+    assert not team_complete(job) and team_complete(sweep.team_job(job.team, Params.read(params)))
     (project / "data/grid/teams/rendezvous-n3/team.json").unlink()  # made by hand or by DVC: not known
-    assert not team_complete(sweep.team_job(job.team, params))
+    assert not team_complete(sweep.team_job(job.team, Params.read(params)))
     (project / job.team.expert / ".sgf-output").unlink()  # and by an sgf older than the output markers
-    res = sweep.run(params, ["collect.episodes=4"], SweepConfig(jobs=1))
+    res = sweep.run(Params.read(params, ["collect.episodes=4"]), SweepConfig(jobs=1))
     assert not res.failed and res.done == ["team data/grid/teams/rendezvous-n3", f"cell data/grid/cells/{_cell_id()}"]
     assert team_complete(job)
 
@@ -209,14 +209,14 @@ def test_a_complete_cell_without_scores_gets_them(tmp_path, monkeypatch):
     from stages.cell import Cell, cell_job
 
     monkeypatch.chdir(tmp_path)
-    params = tiny_params(tmp_path / "params.yaml", [20], ["sad"])
+    params = Params.read(tiny_params(tmp_path / "params.yaml", [20], ["sad"]))
     cell = Cell("grid", "rendezvous", 3, 20, "ma-airl", "sad", 0)
     cell.dir.mkdir(parents=True)
     record = {"return_mean": -50.5, "task": "rendezvous", "cell": {"config_hash": cell_job(cell, params).hash}}
     cell.metrics.write_text(json.dumps(record))
-    res = sweep.run(params, [], SweepConfig(jobs=1), cells=[cell])
+    res = sweep.run(params, SweepConfig(jobs=1), cells=[cell])
     assert len(res.skipped) == 1 and not res.failed
     assert json.loads((cell.dir / "scores.json").read_text()) == {"return_mean": -50.5}
     (cell.dir / "scores.json").unlink()
-    assert len(sweep.run(params, [], SweepConfig(jobs=1), cells=[cell], dry_run=True).skipped) == 1
+    assert len(sweep.run(params, SweepConfig(jobs=1), cells=[cell], dry_run=True).skipped) == 1
     assert not (cell.dir / "scores.json").exists()  # a dry run writes nothing

@@ -143,8 +143,18 @@ stages:
       - train.epochs
       - train.minibatches
       - train.lr
+      - train.critic_lr
+      - train.gamma
+      - train.gae_lambda
+      - train.clip
+      - train.value_clip
       - train.entropy_coef
+      - train.max_grad_norm
       - train.hidden
+      - train.layers
+      - train.critic_hidden
+      - train.log_std_init
+      - train.critic_warmup
       - train.disc_steps
       - train.disc_batch
       - train.disc_lr

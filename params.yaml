@@ -76,8 +76,18 @@ train:
   epochs: 5
   minibatches: 4
   lr: 0.0003
+  critic_lr: 0.001                    # the generator's keys as train_expert's; these were the library's defaults
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip: 0.2
+  value_clip: 1.0
   entropy_coef: 0.0
+  max_grad_norm: 0.5
   hidden: 64
+  layers: 2
+  critic_hidden: 128
+  log_std_init: -0.5
+  critic_warmup: 0
   disc_steps: 8
   disc_batch: 512
   disc_lr: 0.001

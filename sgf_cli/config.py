@@ -26,140 +26,275 @@ from sgf_cli.task_names import TASK_NAMES
 
 
 @dataclass(frozen=True)
-class TaskConfig:
-    name: str = "rendezvous"
-    n_agents: int = 5
-    params: dict = field(default_factory=dict)  # any task constant, e.g. {max_steps: 100}
+class Range:
+    """Where a key's value may lie: between bounds (closed unless open_*), or among choices."""
+
+    lo: float | None = None
+    hi: float | None = None
+    open_lo: bool = False
+    open_hi: bool = False
+    choices: tuple[str, ...] = ()
+
+    def check(self, key: str, value: Any) -> None:
+        if self.choices:
+            if value not in self.choices:
+                raise SgfError(f"{key}: expected {', '.join(self.choices[:-1])} or {self.choices[-1]}, got {value!r}")
+            return
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return  # a wrong type is build's to name
+        below = self.lo is not None and (value <= self.lo if self.open_lo else value < self.lo)
+        above = self.hi is not None and (value >= self.hi if self.open_hi else value > self.hi)
+        if below or above:
+            raise SgfError(f"{key}: must {self}, got {value}")
+
+    def __str__(self) -> str:
+        if self.lo is not None and self.hi is not None:
+            return f"lie in {'(' if self.open_lo else '['}{self.lo:g}, {self.hi:g}{')' if self.open_hi else ']'}"
+        if self.lo is not None:
+            if self.lo == 0:
+                return "be positive" if self.open_lo else "not be negative"
+            return f"be {'above' if self.open_lo else 'at least'} {self.lo:g}"
+        return f"be {'below' if self.open_hi else 'at most'} {self.hi:g}"
 
 
-@dataclass(frozen=True)
-class TrainExpertConfig:
-    expert: str = "auto"  # auto (vicsek: scripted, else mappo) | mappo | scripted (the task's rule or law)
-    iterations: int = 100
-    num_envs: int = 64
-    rollout_steps: int = 100
-    epochs: int = 5
-    minibatches: int = 4
-    lr: float = 3e-4
-    critic_lr: float = 1e-3
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip: float = 0.2
-    value_clip: float = 0.0  # in normalised value units (0: off; 0.2 stalled the critic, measured)
-    entropy_coef: float = 0.0
-    max_grad_norm: float = 0.5
-    hidden: int = 128  # actor: `layers` tanh layers of this width
-    layers: int = 3
-    critic_hidden: int = 64
-    log_std_init: float = -1.2  # exploration around the warm start: std 0.3
-    warm_start: str = "auto"  # DAgger fit to a law, then MAPPO: auto (the task's teacher) | a law | none
-    warm_start_rounds: int = 12  # DAgger rounds of the warm start
-    warm_start_samples: int = 80_000  # agent-steps per round: worlds = samples / (steps * N), so any N gets as many
-    warm_start_steps: int = 250  # env steps of every world per round
-    warm_start_epochs: int = 40  # minibatch passes per round, in units of the round's new samples
-    critic_warmup: int = 10  # first iterations that train only the critic (so a warm start is not undone)
-    device: str = field(default="cpu", metadata={"hash_absent": "cpu"})  # cpu | cuda | cuda:K (see torch_device)
-    seed: int = 0
-    checkpoint_every: int = 10  # iterations between checkpoints (and always at the end)
-    eval_episodes: int = 100
-    eval_seed: int = 12345
+def param(default: Any, help: str, *, at_least: float | None = None, above: float | None = None,
+          at_most: float | None = None, below: float | None = None, choices: Sequence[str] = (),
+          absent: Any = dataclasses.MISSING) -> Any:
+    """A params key, declared once: its default, its help (params.yaml's comment and its flag's help; "" where
+    the section's header says it all) and its range, checked whenever a section is made. absent: the value at
+    which the cells' hash leaves the key out (a key added after cells were made, at the value they were made
+    with, keeps them complete)."""
+    lo = at_least if at_least is not None else above
+    hi = at_most if at_most is not None else below
+    bounded = lo is not None or hi is not None or choices
+    rng = Range(lo, hi, above is not None, below is not None, tuple(choices)) if bounded else None
+    return _field(default, {"help": help, "range": rng}, absent)
 
 
-@dataclass(frozen=True)
-class CollectConfig:
-    expert: str = "data/expert"  # a checkpoint folder or file, or 'scripted' | 'random'
-    episodes: int = 100
-    seed: int = 1
-    deterministic: bool = True
-    with_obs: bool = False  # also store obs/next_obs (derivable from the states by observe)
-    num_envs: int = 256  # worlds stepped together (as sgf rollout batches them, so seeds agree)
+def _field(default: Any, meta: dict[str, Any], absent: Any) -> Any:
+    if absent is not dataclasses.MISSING:
+        meta = {**meta, "hash_absent": absent}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=functools.partial(copy.deepcopy, default), metadata=meta)
+    return field(default=default, metadata=meta)
 
 
-@dataclass(frozen=True)
-class AugmentConfig:
-    group: str = "D4"
-    approximate: bool = False  # accept a group that is not an exact symmetry of the task
-    check: int = 0  # replay this many random augmented rows through the simulator
-    seed: int = 0  # which rows --check replays
+def restate(base: type, name: str, default: Any, absent: Any = dataclasses.MISSING) -> Any:
+    """A key of `base` with this section's own default (and hash_absent); its help and range stay the base's."""
+    meta = base.__dataclass_fields__[name].metadata
+    return _field(default, {"help": meta["help"], "range": meta["range"]}, absent)
 
 
-@dataclass(frozen=True)
-class TrainConfig:
-    algo: str = "ma-airl"  # ma-gail | ma-airl | bc
-    sgda: bool = True  # learn from the augmented demos file (SGDA); false: the original file
-    sad: bool = True  # symmetry-aware discriminator loss L + L_S
-    n_demos: int = 100  # M: joint transitions (or episodes, see demo_unit) taken from the file's start
-    demo_unit: str = "transitions"  # transitions | episodes
-    iterations: int = 150  # adversarial rounds (one rollout, disc_steps discriminator steps, one MAPPO update)
-    num_envs: int = 32
-    rollout_steps: int = 100
-    epochs: int = 5
-    minibatches: int = 4
-    lr: float = 3e-4
-    entropy_coef: float = 0.0
-    hidden: int = 64
-    disc_steps: int = 8
-    disc_batch: int = 512
-    disc_lr: float = 1e-3
-    disc_hidden: int = 64
-    shared_disc: bool = False  # one discriminator network for all agents instead of D_1..D_N
-    disc_input: str = "state"  # state: the paper's D_i(s, a_i, s') on the global state | obs: agent i's (o, a, o')
-    gail_reward: str = "logit"  # logit: log D - log(1-D) | neg_log: -log(1-D)
-    state_only: bool = False  # AIRL: reward g(o) instead of g(o, a)
-    # Stop before `iterations` once the true return's moving average has plateaued (sgf_cli.irl.plateau); the
-    # cells made before these keys existed ran the whole budget, so they hash as absent while off.
-    plateau_window: int = field(default=0, metadata={"hash_absent": 0})
-    plateau_tol: float = field(default=0.05, metadata={"hash_absent": 0.05})
-    # Behaviour cloning (algo bc): minibatch steps, batch and learning rate of the fit (absent as the others).
-    bc_steps: int = field(default=2000, metadata={"hash_absent": 2000})
-    bc_batch: int = field(default=512, metadata={"hash_absent": 512})
-    bc_lr: float = field(default=1e-3, metadata={"hash_absent": 1e-3})
-    # Start the generator from behaviour cloning on the run's own demos (every method alike), its
-    # observation statistics then kept; off: the random start the paper uses.
-    bc_warm_start: bool = field(default=False, metadata={"hash_absent": False})
-    device: str = field(default="cpu", metadata={"hash_absent": "cpu"})  # where the worlds and networks live
-    # sgf retrain: which frozen reward the fresh policy trains on (sgf_cli.irl.retrain.REWARD_FORMS): g, shaped
-    # (AIRL's f) or soft (the adversarial generator's own reward, AIRL's f - log pi).
-    retrain_reward: str = field(default="g", metadata={"hash_absent": "g"})
-    checkpoint_every: int = 10
-    seed: int = 0
+def help_of(key: str) -> str:
+    """The help of "section.key"."""
+    section, name = key.split(".", 1)
+    return SECTIONS[section].__dataclass_fields__[name].metadata["help"]
 
 
-@dataclass(frozen=True)
-class EvaluateConfig:
-    episodes: int = 100
-    seed: int = 12345
-    expert: str = ""  # the expert to compare with; empty: the one recorded in the demos the model learned from
-    recovery_episodes: int = 8  # held-out episodes per policy for the reward-recovery correlations
-    # OUT/clip.gif, the learned policy beside the expert (2-3 CPU-s a run); hashed as absent while on, so the cells
-    # evaluated before it existed stay complete (they just have no clip).
-    clip: bool = field(default=True, metadata={"hash_absent": True})
-
-
-@dataclass(frozen=True)
-class ExportConfig:
-    pairs: int = 8  # recorded input/output pairs deploy re-checks
-    seed: int = 0  # seeds the states the pairs are recorded on
-    atol: float = 1e-4  # how far onnxruntime may differ from torch on the pairs
-    opset: int = 17
-
-
-@dataclass(frozen=True)
-class DeployConfig:
-    backend: str = "rosbridge"  # rosbridge | sim (in-process simulated fleet, virtual time)
-    url: str = "ws://127.0.0.1:9090"
-    robots: int = 0  # 0: the task's agents (+1 evader for pursuit); N alone: N Limos on the default topics
-    config: str = ""  # a fleet YAML (or 'limo5', the packaged sample); empty: --robots N Limos
-    duration: float = 30.0
-    rate: float = 0.0  # Hz; 0: the fleet config's rate (20 Hz for the default Limos)
-    arm: bool = False  # non-zero commands to a non-loopback URL need it (else a dry run publishing zeros)
-    heading_test: bool = True  # preflight nudge of every robot (armed or loopback only)
-    pose_wait: float = 3.0  # s to wait for every robot's first pose
-    connect_timeout: float = 5.0
-    stop_timeout: float = 30.0  # s to keep reconnecting and sending the final zeros until they are confirmed
-    seed: int = 0  # the sim backend's start poses and noise; the random policy
+class Section:
+    """A params section: every field is a key declared with `param`, checked against its range when made."""
 
     def __post_init__(self) -> None:
+        name = SECTION_OF.get(type(self), type(self).__name__)
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            if f.metadata.get("range") is not None:
+                f.metadata["range"].check(f"{name}.{f.name}", getattr(self, f.name))
+
+
+@dataclass(frozen=True)
+class TaskConfig(Section):
+    name: str = param("rendezvous", "rendezvous | pursuit | vicsek")
+    n_agents: int = param(5, "number of agents N")
+    params: dict = param({}, "any task constant, e.g. {max_steps: 100}")
+
+
+@dataclass(frozen=True)
+class PpoKeys(Section):
+    """The MAPPO generator's keys (sgf_cli.marl.MappoConfig, made by mappo_config), declared once for
+    train-expert and train; a section restates the defaults it differs in."""
+
+    num_envs: int = param(64, "worlds stepped together per rollout", at_least=1)
+    rollout_steps: int = param(100, "env steps of every world per rollout", at_least=1)
+    epochs: int = param(5, "passes over each rollout", at_least=1)
+    minibatches: int = param(4, "minibatches per pass", at_least=1)
+    lr: float = param(3e-4, "the actor's learning rate", above=0)
+    critic_lr: float = param(1e-3, "the critic's learning rate", above=0)
+    gamma: float = param(0.99, "discount (also AIRL's shaping term)", above=0, at_most=1)
+    gae_lambda: float = param(0.95, "GAE lambda", at_least=0, at_most=1)
+    clip: float = param(0.2, "PPO's ratio clip", above=0)
+    value_clip: float = param(0.0, "in normalised value units (0: off; 0.2 stalled the critic, measured)", at_least=0)
+    entropy_coef: float = param(0.0, "entropy bonus", at_least=0)
+    max_grad_norm: float = param(0.5, "gradient norm clip", above=0)
+    hidden: int = param(128, "actor: `layers` tanh layers of this width", at_least=1)
+    layers: int = param(3, "tanh layers of the actor and of the critic", at_least=1)
+    critic_hidden: int = param(64, "critic: `layers` tanh layers of this width", at_least=1)
+    log_std_init: float = param(-1.2, "the policy's log std at the start (-1.2: std 0.3, to explore around a warm "
+                                "start)")
+    critic_warmup: int = param(10, "first iterations that train only the critic (so a warm start is not undone)",
+                               at_least=0)
+
+    @property
+    def keeps_actor_norm(self) -> bool:
+        """Whether the actor keeps the observation statistics it starts with (a warm start's)."""
+        return False
+
+
+@dataclass(frozen=True)
+class TrainExpertConfig(PpoKeys):
+    expert: str = param("auto", "auto (vicsek: scripted, else mappo) | mappo | scripted (the task's rule or law, "
+                        "evaluated, no training)", choices=("auto", "mappo", "scripted"))
+    iterations: int = param(100, "MAPPO iterations in all, counting resumed ones", at_least=1)
+    warm_start: str = param("auto", "fit the actor to a law first (DAgger), then MAPPO: auto = the task's teacher "
+                            "(pursuit: cornering, else scripted) | scripted | cornering | none")
+    warm_start_rounds: int = param(12, "DAgger rounds of the warm start", at_least=1)
+    warm_start_samples: int = param(80_000, "agent-steps per round (worlds = samples / (steps * N)): the cornering "
+                                    "law needs about 1 M in all (N = 4: -96 with 1 M, -148 with 0.4 M)", at_least=1)
+    warm_start_steps: int = param(250, "env steps of every world per round", at_least=1)
+    warm_start_epochs: int = param(40, "training per round, in passes over one round's worth of samples", at_least=1)
+    device: str = param("cpu", "cpu | cuda | cuda:K: where the worlds and networks live (random draws stay on the "
+                        "CPU, so a seed starts the same run on any device)", absent="cpu")
+    seed: int = param(0, "random seed")
+    checkpoint_every: int = param(10, "iterations between checkpoints (and always at the end)", at_least=1)
+    eval_episodes: int = param(100, "episodes of the final evaluation, beside the task's laws and the random "
+                               "policy", at_least=1)
+    eval_seed: int = param(12345, "seed of the final evaluation")
+
+    @property
+    def keeps_actor_norm(self) -> bool:
+        return self.warm_start != "none"
+
+
+@dataclass(frozen=True)
+class CollectConfig(Section):
+    expert: str = param("data/expert", "'scripted' (the task's law or rule, the Vicsek rule with its noise), "
+                        "another law of the task (pursuit: 'cornering'), 'random', or a trained checkpoint (a "
+                        "folder with policy.pt or expert.json, or a policy.pt file)")
+    episodes: int = param(100, "whole episodes to record", at_least=1)
+    seed: int = param(1, "random seed; the same as `sgf rollout --seed` gives the same episodes")
+    deterministic: bool = param(True, "a trained expert's mean actions (false: sampled ones)")
+    with_obs: bool = param(False, "also store obs/next_obs (derivable from the states by observe)")
+    num_envs: int = param(256, "worlds stepped together (as sgf rollout batches them, so seeds agree)", at_least=1)
+
+
+@dataclass(frozen=True)
+class AugmentConfig(Section):
+    group: str = param("D4", "the group whose images are added, e.g. D4")
+    approximate: bool = param(False, "accept a group that is not an exact symmetry of the task")
+    check: int = param(0, "replay this many random augmented rows through the simulator and print the largest "
+                       "deviation from their stored next states", at_least=0)
+    seed: int = param(0, "which rows the check replays")
+
+
+def _ppo(name: str, default: Any, absent: Any = dataclasses.MISSING) -> Any:
+    return restate(PpoKeys, name, default, absent)
+
+
+@dataclass(frozen=True)
+class TrainConfig(PpoKeys):
+    num_envs: int = _ppo("num_envs", 32)
+    hidden: int = _ppo("hidden", 64)
+    # The generator's keys that were the library's defaults before params.yaml held them: hashed as absent at
+    # those values, so the cells made then stay complete.
+    critic_lr: float = _ppo("critic_lr", 1e-3, absent=1e-3)
+    gamma: float = _ppo("gamma", 0.99, absent=0.99)
+    gae_lambda: float = _ppo("gae_lambda", 0.95, absent=0.95)
+    clip: float = _ppo("clip", 0.2, absent=0.2)
+    value_clip: float = _ppo("value_clip", 1.0, absent=1.0)
+    max_grad_norm: float = _ppo("max_grad_norm", 0.5, absent=0.5)
+    layers: int = _ppo("layers", 2, absent=2)
+    critic_hidden: int = _ppo("critic_hidden", 128, absent=128)
+    log_std_init: float = _ppo("log_std_init", -0.5, absent=-0.5)
+    critic_warmup: int = _ppo("critic_warmup", 0, absent=0)
+    algo: str = param("ma-airl", "ma-gail | ma-airl | bc (behaviour cloning: the reference, no reward)",
+                      choices=ALGOS)
+    sgda: bool = param(True, "learn from the augmented demos file (SGDA); false: the original file")
+    sad: bool = param(True, "symmetry-aware discriminator loss L + L_S")
+    n_demos: int = param(100, "M: joint transitions (or episodes, see demo_unit) taken from the file's start",
+                         at_least=1)
+    demo_unit: str = param("transitions", "what M counts: transitions (the paper's M) | episodes",
+                           choices=("transitions", "episodes"))
+    iterations: int = param(150, "rounds: adversarial ones (one rollout, disc_steps discriminator steps, one MAPPO "
+                            "update; rendezvous N = 10 with the state input is still improving at 60-100), or sgf "
+                            "retrain's MAPPO ones", at_least=1)
+    disc_steps: int = param(8, "discriminator steps per round", at_least=1)
+    disc_batch: int = param(512, "transitions per side per discriminator step", at_least=1)
+    disc_lr: float = param(1e-3, "the discriminator's learning rate", above=0)
+    disc_hidden: int = param(64, "the discriminator's two hidden layers' width", at_least=1)
+    shared_disc: bool = param(False, "one discriminator network for all agents instead of D_1..D_N")
+    disc_input: str = param("state", "state: the paper's D_i(s, a_i, s') on the global state | obs: agent i's (o, "
+                            "a, o'), from which rendezvous is learnt with 10 transitions", choices=("state", "obs"))
+    gail_reward: str = param("logit", "logit: log D - log(1-D) | neg_log: -log(1-D)", choices=("logit", "neg_log"))
+    state_only: bool = param(False, "AIRL: reward g(o) instead of g(o, a)")
+    # The cells made before the keys below existed ran as they are at their absent values.
+    plateau_window: int = param(0, "stop before `iterations` once the true return's moving average over this many "
+                                "rounds has not improved on its earlier best for as many rounds; 0: off",
+                                at_least=0, absent=0)
+    plateau_tol: float = param(0.05, "...by more than this fraction of the range the average has covered",
+                               at_least=0, below=1, absent=0.05)
+    bc_steps: int = param(2000, "algo bc: minibatch steps of the actor's mean onto the demo actions", at_least=1,
+                          absent=2000)
+    bc_batch: int = param(512, "per-agent rows per behaviour cloning step", at_least=1, absent=512)
+    bc_lr: float = param(1e-3, "behaviour cloning's learning rate", above=0, absent=1e-3)
+    bc_warm_start: bool = param(False, "ma-gail/ma-airl: start the generator from BC on the run's own demos (every "
+                                "method alike, with these bc_ keys); false: a random start, as the paper",
+                                absent=False)
+    device: str = param("cpu", "cpu | cuda | cuda:K (as train_expert.device)", absent="cpu")
+    retrain_reward: str = param("g", "sgf retrain's frozen reward: g (AIRL's disentangled reward; GAIL: its logit) "
+                                "| shaped (AIRL's f = g + gamma h(s') - h(s)) | soft (the adversarial generator's "
+                                "own: AIRL's f - log pi, with the fresh policy's log pi)", absent="g")
+    checkpoint_every: int = param(10, "rounds between checkpoints (and always at the end)", at_least=1)
+    seed: int = param(0, "random seed")
+
+    @property
+    def keeps_actor_norm(self) -> bool:
+        return self.bc_warm_start and self.algo != "bc"  # a BC warm start keeps its own
+
+
+@dataclass(frozen=True)
+class EvaluateConfig(Section):
+    episodes: int = param(100, "evaluation episodes per policy, deterministic actions", at_least=1)
+    seed: int = param(12345, "random seed")
+    expert: str = param("", "the expert to compare with; empty: the one recorded in the demos the model learned "
+                        "from")
+    recovery_episodes: int = param(8, "held-out episodes per policy for the reward-recovery correlations",
+                                   at_least=1)
+    # 2-3 CPU-s a run; the cells evaluated before it existed stay complete (they just have no clip).
+    clip: bool = param(True, "also write OUT/clip.gif, the learned policy beside the expert on the first episode",
+                       absent=True)
+
+
+@dataclass(frozen=True)
+class ExportConfig(Section):
+    pairs: int = param(8, "recorded input/output pairs deploy re-checks", at_least=1)
+    seed: int = param(0, "seeds the states the pairs are recorded on")
+    atol: float = param(1e-4, "how far onnxruntime may differ from torch on the pairs", above=0)
+    opset: int = param(17, "the ONNX opset")
+
+
+@dataclass(frozen=True)
+class DeployConfig(Section):
+    backend: str = param("rosbridge", "rosbridge (roslibpy to a rosbridge_server or sgf standin: robots) | sim (an "
+                         "in-process simulated fleet on virtual time)", choices=("rosbridge", "sim"))
+    url: str = param("ws://127.0.0.1:9090", "rosbridge WebSocket URL, e.g. ws://192.168.1.10:9090")
+    robots: int = param(0, "N alone: N Limos on /limoK/cmd_vel and /vrpn_client_node/limoK/pose, K = 1..N (for "
+                        "pursuit the last is the prey); 0: the task's agents, +1 prey for pursuit")
+    config: str = param("", "a fleet YAML (robots, topics, drives, roles, arena, scale, limits, rate), or 'limo5', "
+                        "the packaged sample; empty: `robots` Limos")
+    duration: float = param(30.0, "seconds to run the loop", above=0)
+    rate: float = param(0.0, "command rate, Hz, a multiple of 1/dt; 0: the fleet config's (20 Hz for the default "
+                        "Limos)")
+    arm: bool = param(False, "allow non-zero commands to a non-loopback URL (without it a run there is a dry run "
+                      "publishing zeros)")
+    heading_test: bool = param(True, "preflight: nudge each robot forward a few cm and refuse to start if it moves "
+                               "against its reported yaw (armed or loopback only)")
+    pose_wait: float = param(3.0, "s to wait for every robot's first pose")
+    connect_timeout: float = param(5.0, "s to wait for the bridge")
+    stop_timeout: float = param(30.0, "s to keep reconnecting and sending the final zeros until they are confirmed",
+                                above=0)
+    seed: int = param(0, "the sim backend's start poses and noise; the random policy")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
         from urllib.parse import urlparse
 
         try:
@@ -169,8 +304,6 @@ class DeployConfig:
             ok = False
         if not ok:
             raise SgfError(f"deploy.url: expected ws://HOST:PORT (or wss://), got {self.url!r}")
-
-
 
 
 def _grid_lists(section: str, cfg: Any) -> None:
@@ -195,42 +328,44 @@ def _grid_list(section: str, name: str, values: list) -> None:
 
 
 @dataclass(frozen=True)
-class GridConfig:
+class GridConfig(Section):
     """The small default grid (dvc.yaml stage `grid`): every combination of these lists is a cell, trained
     on the demos of the team (task, agents) under data/grid/."""
 
-    tasks: list[str] = field(default_factory=lambda: ["rendezvous"])
-    agents: list[int] = field(default_factory=lambda: [5])
-    demos: list[int] = field(default_factory=lambda: [100])  # M, joint transitions (train.demo_unit)
-    algos: list[str] = field(default_factory=lambda: list(ADVERSARIAL))
-    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
-    seeds: list[int] = field(default_factory=lambda: [0, 1])
+    tasks: list[str] = param(["rendezvous"], "")
+    agents: list[int] = param([5], "")
+    demos: list[int] = param([100], "M, joint transitions (train.demo_unit)")
+    algos: list[str] = param(list(ADVERSARIAL), "")
+    variants: list[str] = param(list(VARIANTS), "")
+    seeds: list[int] = param([0, 1], "")
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         _grid_lists("grid", self)
 
 
 @dataclass(frozen=True)
-class PaperConfig:
+class PaperConfig(Section):
     """The paper's full grid under data/paper/ (main figure, SAD ablation, agent counts): off while extent
     is [], on with extent [full] (`dvc exp run -S 'paper.extent=[full]'`)."""
 
-    extent: list[str] = field(default_factory=list)
-    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
-    algos: list[str] = field(default_factory=lambda: list(ADVERSARIAL))
-    agents: list[int] = field(default_factory=lambda: [5, 10, 15, 20])  # teams: every task x these N
-    main_agents: list[int] = field(default_factory=lambda: [10])  # main figure + ablation
-    main_variants: list[str] = field(default_factory=lambda: list(VARIANTS))
-    rendezvous_demos: list[int] = field(default_factory=lambda: [100, 300, 500, 700])
-    pursuit_demos: list[int] = field(default_factory=lambda: [500, 1000, 1500, 2000])
-    vicsek_demos: list[int] = field(default_factory=lambda: [100, 300, 500, 700])
-    count_agents: list[int] = field(default_factory=lambda: [5, 15, 20])  # agent-count table (+ N = 10 above)
-    count_variants: list[str] = field(default_factory=lambda: ["none", "sad"])
-    rendezvous_count_demos: list[int] = field(default_factory=lambda: [300])
-    pursuit_count_demos: list[int] = field(default_factory=lambda: [1000])
-    vicsek_count_demos: list[int] = field(default_factory=lambda: [300])
+    extent: list[str] = param([], "")
+    seeds: list[int] = param([0, 1, 2, 3, 4], "")
+    algos: list[str] = param(list(ADVERSARIAL), "")
+    agents: list[int] = param([5, 10, 15, 20], "teams: every task x these N")
+    main_agents: list[int] = param([10], "main figure + ablation")
+    main_variants: list[str] = param(list(VARIANTS), "")
+    rendezvous_demos: list[int] = param([100, 300, 500, 700], "")
+    pursuit_demos: list[int] = param([500, 1000, 1500, 2000], "")
+    vicsek_demos: list[int] = param([100, 300, 500, 700], "")
+    count_agents: list[int] = param([5, 15, 20], "agent-count table (+ N = 10 above)")
+    count_variants: list[str] = param(["none", "sad"], "")
+    rendezvous_count_demos: list[int] = param([300], "")
+    pursuit_count_demos: list[int] = param([1000], "")
+    vicsek_count_demos: list[int] = param([300], "")
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         _grid_lists("paper", self)
         for name in ("main_agents", "count_agents"):
             missing = [n for n in getattr(self, name) if n not in self.agents]
@@ -241,31 +376,38 @@ class PaperConfig:
             raise SgfError(f"paper.count_agents: N = {min(overlap)} is also in paper.main_agents (a cell twice)")
 
 
+STUDY_DEMOS = {"rendezvous": [10, 30, 100, 300, 1000], "vicsek": [10, 30, 100, 300, 1000],
+               "pursuit": [100, 300, 1000, 2000]}
+
+
 @dataclass(frozen=True)
-class StudyConfig:
+class StudyConfig(Section):
     """The sample-efficiency study under its own root (`sgf sweep --study` runs it, `sgf study` reports it):
     every combination of these lists is a cell, its teams and cells built with the params plus `sets`. Off
     while extent is []. The claims are tested only at each task's M in `confirm`, chosen beforehand on
     validation seeds (another root, other seeds and evaluate.seed), so the report's family of tests stays small."""
 
-    extent: list[str] = field(default_factory=list)
-    root: str = "docs/results/study"
-    tasks: list[str] = field(default_factory=lambda: ["rendezvous"])
-    agents: list[int] = field(default_factory=lambda: [10])
-    demos: dict[str, list[int]] = field(default_factory=lambda: {t: list(m) for t, m in STUDY_DEMOS.items()})
-    algos: list[str] = field(default_factory=lambda: ["ma-airl"])
-    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
-    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
-    confirm: dict[str, int] = field(default_factory=lambda: {"rendezvous": 300})  # chosen on pilots: params.yaml
-    # more seeds at the confirmatory M, where the claims are tested (with seeds, the sample of each claim)
-    confirm_seeds: list[int] = field(default_factory=list)
-    # per task, the seeds whose confirmatory baseline and S- cells also retrain a policy on their learned reward
-    retrain: dict[str, list[int]] = field(default_factory=dict)
-    # per task, overrides of the params for its teams and cells (e.g. the expert: pursuit's is trained)
-    sets: dict[str, list[str]] = field(default_factory=lambda: {t: ["train_expert.expert=scripted"]
-                                                                for t in ("rendezvous", "vicsek")})
+    extent: list[str] = param([], "[full] adds the study's cells to sgf sweep (what --study does)")
+    root: str = param("docs/results/study", "cells' metrics.json are committed there (models and demos are not)")
+    tasks: list[str] = param(["rendezvous"], "")
+    agents: list[int] = param([10], "")
+    demos: dict[str, list[int]] = param(STUDY_DEMOS, "M on a log grid, per task")
+    algos: list[str] = param(["ma-airl"], "bc: behaviour cloning on the same demos, the reference")
+    variants: list[str] = param(list(VARIANTS), "")
+    seeds: list[int] = param([0, 1, 2, 3, 4], "")
+    confirm: dict[str, int] = param({"rendezvous": 300}, "per task, the confirmatory M where the claims are "
+                                    "tested, chosen on its pilot (seeds 100, 101, eval seed 777) by a rule fixed "
+                                    "beforehand: the M of the largest mean score gap S- minus baseline")
+    confirm_seeds: list[int] = param([], "the seeds at the confirmatory M: 5 against 5 can give no rank p below "
+                                     "1/252, too few for a Holm family of 11 tests")
+    retrain: dict[str, list[int]] = param({}, "per task, the seeds whose confirmatory baseline and S- cells also "
+                                          "train a fresh policy on their frozen learned reward (sgf retrain) and "
+                                          "score it")
+    sets: dict[str, list[str]] = param({t: ["train_expert.expert=scripted"] for t in ("rendezvous", "vicsek")},
+                                       "per task, overrides for its teams and cells (part of their hash)")
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if not isinstance(self.retrain, dict):
             raise SgfError(f"study.retrain: expected a mapping task: [seed, ...], got {self.retrain!r}")
         _grid_lists("study", self)
@@ -296,29 +438,19 @@ class StudyConfig:
             parse_sets(sets)
 
 
-STUDY_DEMOS = {"rendezvous": (10, 30, 100, 300, 1000), "vicsek": (10, 30, 100, 300, 1000),
-               "pursuit": (100, 300, 1000, 2000)}
+@dataclass(frozen=True)
+class ReportConfig(Section):
+    paper: str = param("", "the published numbers (CSV); empty: the copy packaged with sgf")
 
 
 @dataclass(frozen=True)
-class ReportConfig:
-    paper: str = ""  # the published numbers (CSV); empty: the copy packaged with sgf
-
-
-@dataclass(frozen=True)
-class SweepConfig:
-    backend: str = "local"  # local (a process pool) | ray
-    jobs: int = 0  # cells at once; 0: the machine's cores (local) or the cluster's CPUs (ray)
-    address: str = ""  # ray: an existing cluster (e.g. ray://host:10001 or host:6379); empty: a local Ray
-    threads: int = 1  # torch threads per job (small tensors: one is fastest, and jobs fill the cores)
-
-    def __post_init__(self) -> None:
-        if self.backend not in ("local", "ray"):
-            raise SgfError(f"sweep.backend: unknown {self.backend!r}; known: local, ray")
-        if self.jobs < 0:
-            raise SgfError(f"sweep.jobs: must be >= 0, got {self.jobs}")
-        if self.threads < 1:
-            raise SgfError(f"sweep.threads: must be >= 1, got {self.threads}")
+class SweepConfig(Section):
+    backend: str = param("local", "local (a process pool) | ray", choices=("local", "ray"))
+    jobs: int = param(0, "cells at once; 0: the machine's cores (local) or the cluster's CPUs / threads (ray)",
+                      at_least=0)
+    address: str = param("", "ray: an existing cluster (e.g. ray://host:10001 or host:6379); empty: a local Ray")
+    threads: int = param(1, "torch threads per job (small tensors: one is fastest, and jobs fill the cores)",
+                         at_least=1)
 
 
 T = TypeVar("T")
@@ -520,7 +652,7 @@ def torch_device(key: str, name: str):
 
 
 def make_task(cfg: TaskConfig):
-    """The task a TaskConfig names (the config layer's one bridge to the library)."""
+    """The task a TaskConfig names (one of the config layer's two bridges to the library)."""
     from sgf_cli.envs import TaskParamError, get_task
 
     if cfg.n_agents > MAX_AGENTS:
@@ -531,3 +663,20 @@ def make_task(cfg: TaskConfig):
         return get_task(cfg.name, n_agents=cfg.n_agents, **cfg.params)
     except TaskParamError as e:
         raise SgfError(f"task.{e}") from None
+
+
+def mappo_config(cfg: PpoKeys):
+    """The MappoConfig of a section's generator keys (train-expert's or train's), every field from a key: none is
+    left to the library's defaults, which DVC would not see."""
+    from sgf_cli.marl.mappo import MappoConfig
+
+    try:
+        return MappoConfig(num_envs=cfg.num_envs, rollout_steps=cfg.rollout_steps, epochs=cfg.epochs,
+                           minibatches=cfg.minibatches, lr=cfg.lr, critic_lr=cfg.critic_lr, gamma=cfg.gamma,
+                           gae_lambda=cfg.gae_lambda, clip=cfg.clip, value_clip=cfg.value_clip,
+                           entropy_coef=cfg.entropy_coef, max_grad_norm=cfg.max_grad_norm,
+                           hidden=(cfg.hidden,) * cfg.layers, critic_hidden=(cfg.critic_hidden,) * cfg.layers,
+                           log_std_init=cfg.log_std_init, critic_warmup=cfg.critic_warmup,
+                           freeze_actor_norm=cfg.keeps_actor_norm)
+    except ValueError as e:
+        raise SgfError(f"{SECTION_OF[type(cfg)]}.{e}") from None

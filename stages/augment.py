@@ -30,8 +30,6 @@ def run(cfg: AugmentConfig, src: str | Path, out: str | Path, expect: TaskConfig
 
 
 def _run(cfg: AugmentConfig, src: Path, out: Path, expect: TaskConfig | None) -> dict:
-    if cfg.check < 0:
-        raise SgfError(f"augment.check: must not be negative, got {cfg.check}")
     try:
         group = parse_group(cfg.group)
     except ValueError as e:

@@ -11,7 +11,6 @@ from sgf_cli import __version__
 from sgf_cli.config import CollectConfig, TaskConfig, make_task
 from sgf_cli.data import collect, file_sha256, write_demos
 from sgf_cli.envs import Task
-from sgf_cli.errors import SgfError
 from sgf_cli.logs import progress
 from stages.io import atomic_file, claim
 from stages.policies import is_builtin, load_policy, resolve
@@ -30,10 +29,6 @@ def run(task_cfg: TaskConfig, cfg: CollectConfig, out: str | Path) -> dict:
 
 
 def _run(task: Task, cfg: CollectConfig, out: Path) -> dict:
-    if cfg.episodes < 1:
-        raise SgfError(f"collect.episodes: must be at least 1, got {cfg.episodes}")
-    if cfg.num_envs < 1:
-        raise SgfError(f"collect.num_envs: must be at least 1, got {cfg.num_envs}")
     # seed + 1 seeds the rule's noise (or sampling) as `sgf rollout` does, so the episodes are the ones it scores.
     policy = load_policy(cfg.expert, task, deterministic=cfg.deterministic, seed=cfg.seed + 1)
     producer = {"sgf_version": __version__, "stage": "collect", "expert": cfg.expert,

@@ -196,8 +196,6 @@ def run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: str | 
 
 def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path, faults: list[str] | None,
          force: bool) -> dict:
-    if not cfg.duration > 0:
-        raise SgfError(f"deploy.duration: must be positive, got {cfg.duration}")
     decide, task, info = policy_for(policy, task_cfg, cfg.seed)
     fleet = fleet_for(cfg.config, cfg.robots, task, cfg.rate)
     backend = make_backend(cfg, fleet, task, faults_from(faults))
@@ -207,8 +205,6 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
     elif cfg.backend != "sim" and fleet.cmd_timeout == 0:
         logger.warning("deploy: the fleet config says the bases have no command timeout (cmd_timeout: 0): if sgf is "
                        "killed, the robots keep their last command")
-    if not cfg.stop_timeout > 0:
-        raise SgfError(f"deploy.stop_timeout: must be positive, got {cfg.stop_timeout}")
     opts = DeployOptions(duration=cfg.duration, armed=armed, heading_test=cfg.heading_test, pose_wait=cfg.pose_wait,
                          stop_timeout=cfg.stop_timeout)
     try:

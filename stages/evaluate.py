@@ -34,10 +34,6 @@ def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out
         force: bool = False) -> dict:
     """force: replace an --out folder sgf did not write."""
     model = Path(model)
-    if cfg.episodes < 1:
-        raise SgfError(f"evaluate.episodes: must be at least 1, got {cfg.episodes}")
-    if cfg.recovery_episodes < 1:
-        raise SgfError(f"evaluate.recovery_episodes: must be at least 1, got {cfg.recovery_episodes}")
     info = read_train_info(model)
     expert_spec = cfg.expert or info.get("expert") or "scripted"
     inputs = (model, expert_spec) if Path(expert_spec).exists() else (model,)  # --out must not hold the expert

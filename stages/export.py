@@ -27,10 +27,6 @@ def _run(cfg: ExportConfig, policy: str, out: Path, force: bool) -> dict:
     from sgf_cli.deploy.export import export_policy
     from sgf_cli.marl import load_policy_file
 
-    if cfg.pairs < 1:
-        raise SgfError(f"export.pairs: must be at least 1, got {cfg.pairs}")
-    if not cfg.atol > 0:
-        raise SgfError(f"export.atol: must be positive, got {cfg.atol}")
     path = resolve(policy)
     if path.suffix == ".json":
         raise SgfError(f"export: {path} is a scripted expert, which has no network to export "

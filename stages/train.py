@@ -22,7 +22,7 @@ import torch
 import typer
 
 from sgf_cli import __version__, methods
-from sgf_cli.config import TaskConfig, TrainConfig, make_task, torch_device
+from sgf_cli.config import TaskConfig, TrainConfig, make_task, mappo_config, torch_device
 from sgf_cli.data import file_sha256, read_demos, read_meta
 from sgf_cli.errors import Interrupted, SgfError
 from sgf_cli.irl.batch import TransitionBatch
@@ -44,21 +44,10 @@ def variant_of(cfg: TrainConfig) -> str:
 
 
 def _check(cfg: TrainConfig) -> None:
-    if cfg.algo not in ("ma-gail", "ma-airl", "bc"):
-        raise SgfError(f"train.algo: expected ma-gail, ma-airl or bc, got {cfg.algo!r}")
+    """What the keys' ranges (sgf_cli.config) cannot say alone."""
     if cfg.algo == "bc" and cfg.sad:
         raise SgfError("train.sad: bc has no discriminator for SAD to act on (pass --no-sad; --sgda clones the "
                        "augmented demos)")
-    if cfg.demo_unit not in ("transitions", "episodes"):
-        raise SgfError(f"train.demo_unit: expected transitions or episodes, got {cfg.demo_unit!r}")
-    for name in ("n_demos", "iterations", "num_envs", "rollout_steps", "epochs", "minibatches", "hidden",
-                 "disc_steps", "disc_batch", "disc_hidden", "checkpoint_every", "bc_steps", "bc_batch"):
-        if getattr(cfg, name) < 1:
-            raise SgfError(f"train.{name}: must be at least 1, got {getattr(cfg, name)}")
-    if cfg.disc_input not in ("obs", "state"):
-        raise SgfError(f"train.disc_input: expected obs or state, got {cfg.disc_input!r}")
-    if cfg.gail_reward not in ("logit", "neg_log"):
-        raise SgfError(f"train.gail_reward: expected logit or neg_log, got {cfg.gail_reward!r}")
     if cfg.retrain_reward not in REWARD_FORMS:
         raise SgfError(f"train.retrain_reward: expected one of {', '.join(REWARD_FORMS)}, got {cfg.retrain_reward!r}")
 
@@ -111,13 +100,10 @@ def settings(cfg: TrainConfig) -> Settings:
 def _configs(cfg: TrainConfig) -> tuple[MappoConfig, AdversarialConfig | None]:
     """The library's configs of a run (bc has no discriminator); their own range checks become one-line
     errors naming the key."""
+    mappo = mappo_config(cfg)
+    if cfg.algo == "bc":
+        return mappo, None
     try:
-        mappo = MappoConfig(num_envs=cfg.num_envs, rollout_steps=cfg.rollout_steps, epochs=cfg.epochs,
-                            minibatches=cfg.minibatches, lr=cfg.lr, entropy_coef=cfg.entropy_coef,
-                            hidden=(cfg.hidden, cfg.hidden),
-                            freeze_actor_norm=cfg.bc_warm_start and cfg.algo != "bc")  # a warm start keeps its own
-        if cfg.algo == "bc":
-            return mappo, None
         spec = DiscriminatorSpec(algo=cfg.algo, hidden=(cfg.disc_hidden, cfg.disc_hidden), shared=cfg.shared_disc,
                                  inputs=cfg.disc_input, gail_reward=cfg.gail_reward, state_only=cfg.state_only,
                                  gamma=mappo.gamma)

@@ -28,7 +28,7 @@ import torch
 import typer
 
 from sgf_cli import __version__
-from sgf_cli.config import TaskConfig, TrainExpertConfig, make_task, torch_device
+from sgf_cli.config import TaskConfig, TrainExpertConfig, make_task, mappo_config, torch_device
 from sgf_cli.envs import Task
 from sgf_cli.errors import Interrupted, SgfError
 from sgf_cli.evaluation.rollout import Policy, random_policy, rollout, scripted_policy
@@ -41,7 +41,6 @@ from stages.policies import SCRIPTED_KIND
 from stages.tracking import Tracker
 
 CHECKPOINT_FORMAT = "sgf-train-expert/1"
-EXPERTS = ("auto", "mappo", "scripted")
 # Parameters that may change when a run is resumed: they do not alter what one iteration computes.
 RESUMABLE = {"iterations", "checkpoint_every", "eval_episodes", "eval_seed", "expert", "device"}
 logger = logging.getLogger(__name__)
@@ -49,22 +48,7 @@ CURVE_KEYS = ("episode_return", "policy_loss", "value_loss", "entropy", "action_
               "explained_variance", "capture_rate", "agent_steps_per_s", "env_steps_per_s")
 
 
-def mappo_config(cfg: TrainExpertConfig) -> MappoConfig:
-    try:
-        return MappoConfig(
-            num_envs=cfg.num_envs, rollout_steps=cfg.rollout_steps, epochs=cfg.epochs, minibatches=cfg.minibatches,
-            lr=cfg.lr, critic_lr=cfg.critic_lr, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip=cfg.clip,
-            value_clip=cfg.value_clip, entropy_coef=cfg.entropy_coef, max_grad_norm=cfg.max_grad_norm,
-            hidden=(cfg.hidden,) * cfg.layers, critic_hidden=(cfg.critic_hidden,) * cfg.layers,
-            log_std_init=cfg.log_std_init, critic_warmup=cfg.critic_warmup,
-            freeze_actor_norm=cfg.warm_start != "none")
-    except ValueError as e:
-        raise SgfError(f"train_expert.{e}") from None
-
-
 def which_expert(cfg: TrainExpertConfig, task: Task) -> str:
-    if cfg.expert not in EXPERTS:
-        raise SgfError(f"train_expert.expert: unknown expert {cfg.expert!r}; choose one of {', '.join(EXPERTS)}")
     if cfg.expert == "auto":
         return "scripted" if task.expert_is_rule else "mappo"
     return cfg.expert
@@ -88,10 +72,6 @@ def run(task_cfg: TaskConfig, cfg: TrainExpertConfig, out: Path, resume: bool = 
     expert = which_expert(cfg, task)
     warm_start_law(cfg, task)
     torch_device("train_expert.device", cfg.device)
-    for name in ("iterations", "checkpoint_every", "eval_episodes", "warm_start_rounds", "warm_start_samples",
-                 "warm_start_steps", "warm_start_epochs"):
-        if getattr(cfg, name) < 1:
-            raise SgfError(f"train_expert.{name}: must be at least 1, got {getattr(cfg, name)}")
     if expert == "scripted" and resume:
         raise SgfError("resume: a scripted expert has nothing to resume")
     with claim(out, force=force) as out:

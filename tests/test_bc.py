@@ -66,5 +66,5 @@ def test_a_bc_warm_start_starts_the_generator_near_the_demos(demos, tmp_path):  
     first = {k: json.loads((tmp_path / k / "metrics.json").read_text())["final_true_return"] for k in ("cold", "warm")}
     assert first["warm"] > first["cold"] + 1.0, first  # round 1's true return, from the start it was given
     assert cold["rounds_used"] == warm["rounds_used"] == 1
-    with pytest.raises(SgfError, match="train.bc_steps/bc_batch/bc_lr"):
+    with pytest.raises(SgfError, match="train.bc_lr: must be positive, got 0.0"):
         train.run(TASK, replace(TINY, bc_warm_start=True, bc_lr=0.0), demos["aug"], tmp_path / "bad")

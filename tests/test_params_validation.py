@@ -127,3 +127,30 @@ def test_version_short_help_and_completion(monkeypatch, capsys):
         assert code == 0 and "Usage: " in out and "Options" in out, args
     code, out, _ = run_cli(monkeypatch, capsys, "--help")
     assert "--install-completion" in out
+
+
+def test_the_generator_takes_every_field_from_a_key():
+    """No MappoConfig field is left to the library's defaults (which DVC cannot see): each comes from one of the
+    shared PPO keys, in train-expert's section and in train's."""
+    from sgf_cli.marl.mappo import MappoConfig
+
+    library = {f.name for f in dataclasses.fields(MappoConfig)} - {"freeze_actor_norm"}
+    assert library == {f.name for f in dataclasses.fields(config.PpoKeys)} - {"layers"}
+    for cls in (config.TrainExpertConfig, config.TrainConfig):
+        cfg = cls()
+        mappo = config.mappo_config(cfg)
+        assert mappo.hidden == (cfg.hidden,) * cfg.layers and mappo.critic_hidden == (cfg.critic_hidden,) * cfg.layers
+        assert all(getattr(mappo, k) == getattr(cfg, k) for k in library - {"hidden", "critic_hidden"}), cls
+
+
+def test_the_committed_study_cells_stay_complete(monkeypatch):
+    """A key joining params.yaml at the value it had hashes as absent (stages.cell): the cells made before it,
+    committed under study.root, are still complete."""
+    from stages import study
+    from stages.cell import cell_job, cell_state
+
+    monkeypatch.chdir(ROOT)
+    params = config.Params.read(PARAMS)
+    jobs = [cell_job(c, params) for c in study.cells(params) if c.metrics.is_file()]
+    assert jobs and all(cell_state(j) == "complete" for j in jobs), [j.cell.id for j in jobs
+                                                                      if cell_state(j) != "complete"]

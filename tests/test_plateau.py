@@ -66,10 +66,8 @@ def test_rules_are_judged_by_the_rounds_they_save_and_the_score_they_lose():
 def test_bad_settings_are_one_line():
     with pytest.raises(ValueError, match="plateau_window/plateau_tol"):
         Plateau(-1)
-    from stages.train import plateau
-
-    with pytest.raises(SgfError, match="train.plateau_window/plateau_tol"):
-        plateau(TrainConfig(plateau_tol=1.5))
+    with pytest.raises(SgfError, match=r"train.plateau_tol: must lie in \[0, 1\), got 1.5"):
+        TrainConfig(plateau_tol=1.5)  # the key's range says so before the library is asked
 
 
 def test_train_stops_at_the_plateau_and_says_so(tmp_path):

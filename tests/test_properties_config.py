@@ -40,9 +40,13 @@ KEYS = [(section, f.name, _hint(typing.get_type_hints(cls)[f.name]))
         for section, cls in SECTIONS.items() for f in dataclasses.fields(cls)]
 HINTS = {(s, k): h for s, k, h in KEYS}
 SCALAR_KEYS = [k for k in KEYS if k[2] in (bool, int, float, str)]
-# Sections without cross-field checks (__post_init__): any value of the right type must be accepted as is.
+# A key's range (its field's metadata), None where it has none.
+RANGES = {(s, k): SECTIONS[s].__dataclass_fields__[k].metadata["range"] for s, k, _ in KEYS}
+# Keys without a range, in sections without cross-field checks (their own __post_init__): any value of the right
+# type must be accepted as is.
 FREE_SECTIONS = {s for s, cls in SECTIONS.items() if "__post_init__" not in vars(cls)}
-FREE_SCALAR_KEYS = [k for k in SCALAR_KEYS if k[0] in FREE_SECTIONS]
+FREE_SCALAR_KEYS = [k for k in SCALAR_KEYS if k[0] in FREE_SECTIONS and RANGES[k[:2]] is None]
+RANGED_KEYS = [k for k in SCALAR_KEYS if RANGES[k[:2]] is not None]
 
 
 def _kind(hint: Any) -> Any:
@@ -197,6 +201,43 @@ def test_build_keeps_right_values_and_leaves_the_rest_at_their_defaults(section,
     for key, value in values.items():
         want = getattr(default, key) if value is None else expected(HINTS[section, key], value)
         assert getattr(cfg, key) == want, key
+
+
+def _inside(hint: Any, r: Any) -> st.SearchStrategy[Any]:
+    if r.choices:
+        return st.sampled_from(r.choices)
+    if hint is int:
+        lo = None if r.lo is None else math.floor(r.lo) + 1 if r.open_lo else math.ceil(r.lo)
+        hi = None if r.hi is None else math.ceil(r.hi) - 1 if r.open_hi else math.floor(r.hi)
+        return st.integers(lo, hi)
+    return st.floats(r.lo, r.hi, exclude_min=r.open_lo, exclude_max=r.open_hi, allow_nan=False,
+                     allow_infinity=False)
+
+
+def _outside(hint: Any, r: Any) -> st.SearchStrategy[Any]:
+    if r.choices:
+        return TEXT.filter(lambda t: t not in r.choices)
+    number = st.integers() if hint is int else FINITE
+    low = [] if r.lo is None else [number.filter(lambda v: v <= r.lo if r.open_lo else v < r.lo)]
+    high = [] if r.hi is None else [number.filter(lambda v: v >= r.hi if r.open_hi else v > r.hi)]
+    return st.one_of(*low, *high)
+
+
+@pytest.mark.parametrize(("section", "key", "hint"), RANGED_KEYS, ids=[f"{s}.{k}" for s, k, _ in RANGED_KEYS])
+@props(15)
+@given(data=st.data())
+def test_a_keys_range_keeps_what_lies_in_it_and_names_the_key_for_the_rest(section, key, hint, data):
+    """Every key declared with a range (sgf_cli.config.param): a value inside is kept, one outside is a one-line
+    error naming the key, from build as from any other way a section is made."""
+    r, cls = RANGES[section, key], SECTIONS[section]
+    inside = data.draw(_inside(hint, r), label="inside")
+    assert getattr(build(cls, section, {key: inside}), key) == inside
+    outside = data.draw(_outside(hint, r), label="outside")
+    with pytest.raises(SgfError) as e:
+        build(cls, section, {key: outside})
+    assert str(e.value).startswith(f"{section}.{key}: "), str(e.value)
+    with pytest.raises(SgfError, match=f"^{section}.{key}: "):
+        cls(**{key: outside})
 
 
 def yaml_scalar(value: Any) -> str:

@@ -134,7 +134,7 @@ def test_bad_resume_and_expert(tmp_path):
     with pytest.raises(SgfError, match="resume: no checkpoint"):
         train_expert.run(TASK, CFG, out, resume=True)
     assert not out.exists() and not out.with_name("nothing.partial").exists()
-    with pytest.raises(SgfError, match="train_expert.expert: unknown expert 'ppo'"):
+    with pytest.raises(SgfError, match="train_expert.expert: expected auto, mappo or scripted, got 'ppo'"):
         train_expert.run(TASK, dataclasses.replace(CFG, expert="ppo"), out)
     with pytest.raises(SgfError, match="train_expert.warm_start: unknown 'bc'"):
         train_expert.run(TASK, dataclasses.replace(CFG, warm_start="bc"), out)

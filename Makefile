@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.sgf-installed
 
-.PHONY: quickstart test lint bench clean
+.PHONY: quickstart test lint params bench clean
 
 # torch first, pinned to the CPU build: an open torch requirement would pull a CUDA build of several GB. `full` is
 # everything sgf does; a robot-side machine that only deploys an export needs '.[deploy]' (no torch).
@@ -25,6 +25,10 @@ test: lint
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
+
+# params.yaml's comments from the keys' help (sgf_cli/config.py), after a key or its help changed.
+params: $(STAMP)
+	$(BIN)/python -m sgf_cli.params_doc
 
 bench: $(STAMP)
 	$(BIN)/sgf bench envs

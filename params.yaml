@@ -6,60 +6,66 @@
 
 # The task every stage shares (the grid's cells set name and n_agents themselves).
 task:
-  name: rendezvous
-  n_agents: 5
+  name: rendezvous                    # rendezvous | pursuit | vicsek
+  n_agents: 5                         # number of agents N
   params: {}                          # any task constant, e.g. {max_steps: 100}
 
-# sgf train-expert: MAPPO on the true reward (or the task's scripted rule).
+# sgf train-expert: MAPPO on the true reward (or the task's scripted rule). The actor is wide and deep
+# (hidden, layers): pursuit's cornering law is a hard fit.
 train_expert:
-  expert: auto                        # auto (vicsek: scripted, else mappo) | mappo | scripted (the task's rule or law)
-  iterations: 100
-  num_envs: 64
-  rollout_steps: 100
-  epochs: 5
-  minibatches: 4
-  lr: 0.0003
-  critic_lr: 0.001
-  gamma: 0.99
-  gae_lambda: 0.95
-  clip: 0.2
+  expert: auto                        # auto (vicsek: scripted, else mappo) | mappo | scripted (the task's rule or law,
+                                      # evaluated, no training)
+  iterations: 100                     # MAPPO iterations in all, counting resumed ones
+  num_envs: 64                        # worlds stepped together per rollout
+  rollout_steps: 100                  # env steps of every world per rollout
+  epochs: 5                           # passes over each rollout
+  minibatches: 4                      # minibatches per pass
+  lr: 0.0003                          # the actor's learning rate
+  critic_lr: 0.001                    # the critic's learning rate
+  gamma: 0.99                         # discount (also AIRL's shaping term)
+  gae_lambda: 0.95                    # GAE lambda
+  clip: 0.2                           # PPO's ratio clip
   value_clip: 0.0                     # in normalised value units (0: off; 0.2 stalled the critic, measured)
-  entropy_coef: 0.0
-  max_grad_norm: 0.5
-  hidden: 128                         # actor: `layers` tanh layers of this width (pursuit's cornering law
-  layers: 3                           # is a hard fit)
-  critic_hidden: 64
-  log_std_init: -1.2                  # exploration around the warm start: std 0.3
+  entropy_coef: 0.0                   # entropy bonus
+  max_grad_norm: 0.5                  # gradient norm clip
+  hidden: 128                         # actor: `layers` tanh layers of this width
+  layers: 3                           # tanh layers of the actor and of the critic
+  critic_hidden: 64                   # critic: `layers` tanh layers of this width
+  log_std_init: -1.2                  # the policy's log std at the start (-1.2: std 0.3, to explore around a warm
+                                      # start)
   warm_start: auto                    # fit the actor to a law first (DAgger), then MAPPO: auto = the task's teacher
                                       # (pursuit: cornering, else scripted) | scripted | cornering | none
   warm_start_rounds: 12               # DAgger rounds of the warm start
-  warm_start_samples: 80000           # agent-steps per round (worlds = samples / (steps * N)): the cornering
-                                      # law needs about 1 M in all (N = 4: -96 with 1 M, -148 with 0.4 M)
+  warm_start_samples: 80000           # agent-steps per round (worlds = samples / (steps * N)): the cornering law needs
+                                      # about 1 M in all (N = 4: -96 with 1 M, -148 with 0.4 M)
   warm_start_steps: 250               # env steps of every world per round
   warm_start_epochs: 40               # training per round, in passes over one round's worth of samples
   critic_warmup: 10                   # first iterations that train only the critic (so a warm start is not undone)
-  device: cpu                         # cpu | cuda | cuda:K: where the worlds and networks live (random draws stay
-                                      # on the CPU, so a seed starts the same run on any device)
-  seed: 0
+  device: cpu                         # cpu | cuda | cuda:K: where the worlds and networks live (random draws stay on
+                                      # the CPU, so a seed starts the same run on any device)
+  seed: 0                             # random seed
   checkpoint_every: 10                # iterations between checkpoints (and always at the end)
-  eval_episodes: 100
-  eval_seed: 12345
+  eval_episodes: 100                  # episodes of the final evaluation, beside the task's laws and the random policy
+  eval_seed: 12345                    # seed of the final evaluation
 
 # sgf collect: the expert's demonstrations (whole episodes) to Parquet.
 collect:
-  expert: data/expert                 # a checkpoint folder or file, or 'scripted' | 'random'
-  episodes: 100
-  seed: 1
-  deterministic: true
+  expert: data/expert                 # 'scripted' (the task's law or rule, the Vicsek rule with its noise), another law
+                                      # of the task (pursuit: 'cornering'), 'random', or a trained checkpoint (a folder
+                                      # with policy.pt or expert.json, or a policy.pt file)
+  episodes: 100                       # whole episodes to record
+  seed: 1                             # random seed; the same as `sgf rollout --seed` gives the same episodes
+  deterministic: true                 # a trained expert's mean actions (false: sampled ones)
   with_obs: false                     # also store obs/next_obs (derivable from the states by observe)
   num_envs: 256                       # worlds stepped together (as sgf rollout batches them, so seeds agree)
 
 # sgf augment: SGDA, every demo under every element of the group.
 augment:
-  group: D4
+  group: D4                           # the group whose images are added, e.g. D4
   approximate: false                  # accept a group that is not an exact symmetry of the task
-  check: 0                            # replay this many random augmented rows through the simulator
-  seed: 0                             # which rows --check replays
+  check: 0                            # replay this many random augmented rows through the simulator and print the
+                                      # largest deviation from their stored next states
+  seed: 0                             # which rows the check replays
 
 # sgf train: MA-GAIL / MA-AIRL with a MAPPO generator. The grid's cells take algo, sgda, sad, n_demos
 # and seed from the cell and everything else (the per-cell budget) from here.
@@ -68,78 +74,88 @@ train:
   sgda: true                          # learn from the augmented demos file (SGDA); false: the original file
   sad: true                           # symmetry-aware discriminator loss L + L_S
   n_demos: 100                        # M: joint transitions (or episodes, see demo_unit) taken from the file's start
-  demo_unit: transitions              # transitions | episodes
-  iterations: 150                     # adversarial rounds (one rollout, disc_steps discriminator steps, one MAPPO update);
-                                      # rendezvous N = 10 with the state input is still improving at 60-100
-  num_envs: 32
-  rollout_steps: 100
-  epochs: 5
-  minibatches: 4
-  lr: 0.0003
-  critic_lr: 0.001                    # the generator's keys as train_expert's; these were the library's defaults
-  gamma: 0.99
-  gae_lambda: 0.95
-  clip: 0.2
-  value_clip: 1.0
-  entropy_coef: 0.0
-  max_grad_norm: 0.5
-  hidden: 64
-  layers: 2
-  critic_hidden: 128
-  log_std_init: -0.5
-  critic_warmup: 0
-  disc_steps: 8
-  disc_batch: 512
-  disc_lr: 0.001
-  disc_hidden: 64
+  demo_unit: transitions              # what M counts: transitions (the paper's M) | episodes
+  iterations: 150                     # rounds: adversarial ones (one rollout, disc_steps discriminator steps, one MAPPO
+                                      # update; rendezvous N = 10 with the state input is still improving at 60-100), or
+                                      # sgf retrain's MAPPO ones
+  num_envs: 32                        # worlds stepped together per rollout
+  rollout_steps: 100                  # env steps of every world per rollout
+  epochs: 5                           # passes over each rollout
+  minibatches: 4                      # minibatches per pass
+  lr: 0.0003                          # the actor's learning rate
+  critic_lr: 0.001                    # the critic's learning rate
+  gamma: 0.99                         # discount (also AIRL's shaping term)
+  gae_lambda: 0.95                    # GAE lambda
+  clip: 0.2                           # PPO's ratio clip
+  value_clip: 1.0                     # in normalised value units (0: off; 0.2 stalled the critic, measured)
+  entropy_coef: 0.0                   # entropy bonus
+  max_grad_norm: 0.5                  # gradient norm clip
+  hidden: 64                          # actor: `layers` tanh layers of this width
+  layers: 2                           # tanh layers of the actor and of the critic
+  critic_hidden: 128                  # critic: `layers` tanh layers of this width
+  log_std_init: -0.5                  # the policy's log std at the start (-1.2: std 0.3, to explore around a warm
+                                      # start)
+  critic_warmup: 0                    # first iterations that train only the critic (so a warm start is not undone)
+  disc_steps: 8                       # discriminator steps per round
+  disc_batch: 512                     # transitions per side per discriminator step
+  disc_lr: 0.001                      # the discriminator's learning rate
+  disc_hidden: 64                     # the discriminator's two hidden layers' width
   shared_disc: false                  # one discriminator network for all agents instead of D_1..D_N
-  disc_input: state                   # state: the paper's D_i(s, a_i, s') on the global state | obs: agent i's
-                                      # (o, a, o'), from which rendezvous is learnt with 10 transitions
+  disc_input: state                   # state: the paper's D_i(s, a_i, s') on the global state | obs: agent i's (o, a,
+                                      # o'), from which rendezvous is learnt with 10 transitions
   gail_reward: logit                  # logit: log D - log(1-D) | neg_log: -log(1-D)
   state_only: false                   # AIRL: reward g(o) instead of g(o, a)
-  plateau_window: 0                   # stop before `iterations` once the true return's moving average over this
-                                      # many rounds has not improved on its earlier best for as many rounds; 0: off
+  plateau_window: 0                   # stop before `iterations` once the true return's moving average over this many
+                                      # rounds has not improved on its earlier best for as many rounds; 0: off
   plateau_tol: 0.05                   # ...by more than this fraction of the range the average has covered
   bc_steps: 2000                      # algo bc: minibatch steps of the actor's mean onto the demo actions
-  bc_batch: 512                       # per-agent rows per step
-  bc_lr: 0.001
+  bc_batch: 512                       # per-agent rows per behaviour cloning step
+  bc_lr: 0.001                        # behaviour cloning's learning rate
   bc_warm_start: false                # ma-gail/ma-airl: start the generator from BC on the run's own demos (every
                                       # method alike, with these bc_ keys); false: a random start, as the paper
   device: cpu                         # cpu | cuda | cuda:K (as train_expert.device)
-  retrain_reward: g                   # sgf retrain's frozen reward: g (AIRL's disentangled reward; GAIL: its logit)
-                                      # | shaped (AIRL's f = g + gamma h(s') - h(s)) | soft (the adversarial
-                                      # generator's own: AIRL's f - log pi, with the fresh policy's log pi)
-  checkpoint_every: 10
-  seed: 0
+  retrain_reward: g                   # sgf retrain's frozen reward: g (AIRL's disentangled reward; GAIL: its logit) |
+                                      # shaped (AIRL's f = g + gamma h(s') - h(s)) | soft (the adversarial generator's
+                                      # own: AIRL's f - log pi, with the fresh policy's log pi)
+  checkpoint_every: 10                # rounds between checkpoints (and always at the end)
+  seed: 0                             # random seed
 
 # sgf evaluate: true return of the learned policy, beside the expert and a random policy.
 evaluate:
-  episodes: 100
-  seed: 12345
-  expert: ""                          # the expert to compare with; empty: the one recorded in the demos the model learned from
+  episodes: 100                       # evaluation episodes per policy, deterministic actions
+  seed: 12345                         # random seed
+  expert: ""                          # the expert to compare with; empty: the one recorded in the demos the model
+                                      # learned from
   recovery_episodes: 8                # held-out episodes per policy for the reward-recovery correlations
-  clip: true                          # also write OUT/clip.gif, the learned policy beside the expert (2-3 CPU-s)
+  clip: true                          # also write OUT/clip.gif, the learned policy beside the expert on the first
+                                      # episode
 
 # sgf export: policy.onnx + policy.json for the robot side.
 export:
   pairs: 8                            # recorded input/output pairs deploy re-checks
   seed: 0                             # seeds the states the pairs are recorded on
   atol: 0.0001                        # how far onnxruntime may differ from torch on the pairs
-  opset: 17
+  opset: 17                           # the ONNX opset
 
 # sgf deploy: the control loop on a fleet. dvc.yaml's deploy stage runs the in-process sim fleet
 # (backend sim); for robots or the stand-in: --backend rosbridge --url ws://HOST:9090.
 deploy:
-  backend: sim                        # rosbridge (robots, sgf standin) | sim (in-process simulated fleet)
-  url: "ws://127.0.0.1:9090"
-  robots: 0                           # 0: the task's agents (+1 evader for pursuit); N alone: N Limos on the default topics
-  config: ""                          # a fleet YAML (or 'limo5', the packaged sample); empty: --robots N Limos
-  duration: 30.0
-  rate: 0.0                           # Hz; 0: the fleet config's rate (20 Hz for the default Limos)
-  arm: false                          # non-zero commands to a non-loopback URL need it (else a dry run publishing zeros)
-  heading_test: true                  # preflight nudge of every robot (armed or loopback only)
+  backend: sim                        # rosbridge (roslibpy to a rosbridge_server or sgf standin: robots) | sim (an
+                                      # in-process simulated fleet on virtual time)
+  url: "ws://127.0.0.1:9090"          # rosbridge WebSocket URL, e.g. ws://192.168.1.10:9090
+  robots: 0                           # N alone: N Limos on /limoK/cmd_vel and /vrpn_client_node/limoK/pose, K = 1..N
+                                      # (for pursuit the last is the prey); 0: the task's agents, +1 prey for pursuit
+  config: ""                          # a fleet YAML (robots, topics, drives, roles, arena, scale, limits, rate), or
+                                      # 'limo5', the packaged sample; empty: `robots` Limos
+  duration: 30.0                      # seconds to run the loop
+  rate: 0.0                           # command rate, Hz, a multiple of 1/dt; 0: the fleet config's (20 Hz for the
+                                      # default Limos)
+  arm: false                          # allow non-zero commands to a non-loopback URL (without it a run there is a dry
+                                      # run publishing zeros)
+  heading_test: true                  # preflight: nudge each robot forward a few cm and refuse to start if it moves
+                                      # against its reported yaw (armed or loopback only)
   pose_wait: 3.0                      # s to wait for every robot's first pose
-  connect_timeout: 5.0
+  connect_timeout: 5.0                # s to wait for the bridge
   stop_timeout: 30.0                  # s to keep reconnecting and sending the final zeros until they are confirmed
   seed: 0                             # the sim backend's start poses and noise; the random policy
 
@@ -191,14 +207,17 @@ study:
   algos: [ma-airl, bc]                # bc: behaviour cloning on the same demos, the reference
   variants: [none, normal, sad]
   seeds: [0, 1, 2, 3, 4]
-  confirm:                            # per task, chosen on its pilot (seeds 100, 101, eval seed 777) by a rule
-    rendezvous: 300                   # fixed beforehand: the M of the largest mean score gap S- minus baseline
+  confirm:                            # per task, the confirmatory M where the claims are tested, chosen on its pilot
+                                      # (seeds 100, 101, eval seed 777) by a rule fixed beforehand: the M of the largest
+                                      # mean score gap S- minus baseline
+    rendezvous: 300
     vicsek: 30                        # (vicsek's pilot gaps: -0.14, +0.19, +0.07, -0.07, +0.13 at M = 10 ... 1000)
     pursuit: 1000                     # (the one M its adversarial pilot ran: gap +0.10; BC + SGDA - BC +0.19)
-  confirm_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]  # the seeds at the confirmatory M: 5 against 5 can give no
-                                      # rank p below 1/252, too few for a Holm family of 11 tests
-  retrain:                            # per task, the seeds whose confirmatory baseline and S- cells also train a
-    rendezvous: [0, 1]                # fresh policy on their frozen learned reward (sgf retrain) and score it
+  confirm_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]  # the seeds at the confirmatory M: 5 against 5 can give no rank p below
+                                      # 1/252, too few for a Holm family of 11 tests
+  retrain:                            # per task, the seeds whose confirmatory baseline and S- cells also train a fresh
+                                      # policy on their frozen learned reward (sgf retrain) and score it
+    rendezvous: [0, 1]
     vicsek: [0, 1, 2, 3, 4]           # (no reward form lifted one past 0.21 on the pilot: see docs/results)
   sets:                               # per task, overrides for its teams and cells (part of their hash)
     rendezvous: [train_expert.expert=scripted]  # the PD law is the expert (MAPPO's equals it: -25.71 vs -25.70)
@@ -212,6 +231,8 @@ report:
 # sgf sweep: the grid's cells in parallel (a local process pool, or Ray).
 sweep:
   backend: local                      # local (a process pool) | ray
-  jobs: 0                             # cells at once; 0: the machine's cores (local) or the cluster's CPUs (ray)
-  address: ""                         # ray: an existing cluster (e.g. ray://host:10001 or host:6379); empty: a local Ray
+  jobs: 0                             # cells at once; 0: the machine's cores (local) or the cluster's CPUs / threads
+                                      # (ray)
+  address: ""                         # ray: an existing cluster (e.g. ray://host:10001 or host:6379); empty: a local
+                                      # Ray
   threads: 1                          # torch threads per job (small tensors: one is fastest, and jobs fill the cores)

@@ -129,6 +129,19 @@ def test_version_short_help_and_completion(monkeypatch, capsys):
     assert "--install-completion" in out
 
 
+def test_every_key_is_declared_with_its_help_and_params_yaml_comments_it():
+    """A key's help is written once (config.param): params.yaml's comments are made from it (sgf_cli.params_doc),
+    so a changed help or a new key shows here until `python -m sgf_cli.params_doc` is run."""
+    from sgf_cli import params_doc
+
+    for section, cls in config.SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            assert "help" in f.metadata and "range" in f.metadata, f"{section}.{f.name}: declare it with config.param"
+    text = PARAMS.read_text()
+    assert params_doc.comment(text) == text, "params.yaml's comments differ from the keys' help: run " \
+                                             "python -m sgf_cli.params_doc"
+
+
 def test_the_generator_takes_every_field_from_a_key():
     """No MappoConfig field is left to the library's defaults (which DVC cannot see): each comes from one of the
     shared PPO keys, in train-expert's section and in train's."""

@@ -11,11 +11,12 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from sgf_cli import logs
+from sgf_cli.config import help_of
 from sgf_cli.errors import Interrupted, SafetyStop, SgfError
 from sgf_cli.help_params import Typer
 
@@ -63,10 +64,17 @@ def _root(
 
     logger.debug("sgf %s in %s: %s", __version__, Path.cwd(), " ".join(sys.argv[1:]))
 
+
+def flag(key: str, *decls: str, more: str = "") -> Any:
+    """The option of params key "section.key": the key's own help (sgf_cli.config), naming the key, so that
+    --help shows the value it takes now (sgf_cli.help_params); `more` adds what only the flag does."""
+    return typer.Option(*decls, help=f"{help_of(key)}{more} ({key}).")
+
+
 ParamsOpt = Annotated[Path | None, typer.Option("--params", help="params.yaml to read (default: ./params.yaml).")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override any key: section.key=value (repeatable).")]
-TaskOpt = Annotated[str | None, typer.Option("--task", help="rendezvous | pursuit | vicsek (task.name).")]
-AgentsOpt = Annotated[int | None, typer.Option("--n-agents", help="Number of agents (task.n_agents).")]
+TaskOpt = Annotated[str | None, flag("task.name", "--task")]
+AgentsOpt = Annotated[int | None, flag("task.n_agents", "--n-agents")]
 ForceOpt = Annotated[bool, typer.Option(
     "--force", help="Replace an --out folder that sgf did not write (never one that is or holds an input).")]
 
@@ -218,12 +226,9 @@ def train_expert(
                                       "metrics.json, learning_curve.png, dvclive/).")] = Path("data/expert"),
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
-    expert: Annotated[str | None, typer.Option(
-        help="auto (vicsek: the rule, else MAPPO) | mappo | scripted (the task's law or rule, evaluated, no "
-        "training) (train_expert.expert).")] = None,
-    iterations: Annotated[int | None, typer.Option(help="MAPPO iterations in all, counting resumed ones "
-                                                   "(train_expert.iterations).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed (train_expert.seed).")] = None,
+    expert: Annotated[str | None, flag("train_expert.expert")] = None,
+    iterations: Annotated[int | None, flag("train_expert.iterations")] = None,
+    seed: Annotated[int | None, flag("train_expert.seed")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue a killed run from OUT.partial/checkpoint.pt, "
                                          "or extend a finished one from OUT/checkpoint.pt to --iterations.")] = False,
     force: ForceOpt = False,
@@ -249,16 +254,10 @@ def collect(
         "data/demos.parquet"),
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
-    expert: Annotated[str | None, typer.Option(
-        help="'scripted' (the task's law or rule, the Vicsek rule with its noise), another law of the task "
-        "(pursuit: 'cornering'), 'random', or a trained "
-        "checkpoint (a folder with policy.pt or expert.json, or a policy.pt file; deterministic actions) "
-        "(collect.expert).")] = None,
-    episodes: Annotated[int | None, typer.Option(help="Whole episodes to record (collect.episodes).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed; the same as `sgf rollout --seed` gives the "
-                                             "same episodes (collect.seed).")] = None,
-    with_obs: Annotated[bool | None, typer.Option(
-        "--with-obs/--no-obs", help="Also store obs/next_obs (derivable from the states) (collect.with_obs).")] = None,
+    expert: Annotated[str | None, flag("collect.expert")] = None,
+    episodes: Annotated[int | None, flag("collect.episodes")] = None,
+    seed: Annotated[int | None, flag("collect.seed")] = None,
+    with_obs: Annotated[bool | None, flag("collect.with_obs", "--with-obs/--no-obs")] = None,
     params: ParamsOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -278,13 +277,9 @@ def augment(
         "data/demos.parquet"),
     out: Annotated[Path, typer.Option("--out", help="Augmented demo file to write.")] = Path(
         "data/demos_aug.parquet"),
-    group: Annotated[str | None, typer.Option(help="Group whose images to add, e.g. D4 (augment.group).")] = None,
-    approximate: Annotated[bool | None, typer.Option(
-        "--approximate/--exact", help="Accept a group that is not an exact symmetry of the task "
-        "(augment.approximate).")] = None,
-    check: Annotated[int | None, typer.Option(
-        help="Replay this many random augmented transitions through the simulator and print the largest "
-        "deviation from their stored next states (augment.check).")] = None,
+    group: Annotated[str | None, flag("augment.group")] = None,
+    approximate: Annotated[bool | None, flag("augment.approximate", "--approximate/--exact")] = None,
+    check: Annotated[int | None, flag("augment.check")] = None,
     task: Annotated[str | None, typer.Option(
         "--task", help="Refuse a file that is not of this task (with the task section of params.yaml and "
         "--n-agents); default: take the task from the file.")] = None,
@@ -315,24 +310,17 @@ def train(
         "data/model"),
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
-    algo: Annotated[str | None, typer.Option(help="ma-gail | ma-airl (train.algo).")] = None,
-    sgda: Annotated[bool | None, typer.Option("--sgda/--no-sgda", help="Learn from the D4-augmented demos "
-                                              "(train.sgda).")] = None,
-    sad: Annotated[bool | None, typer.Option("--sad/--no-sad", help="Symmetry-aware discriminator loss L + L_S "
-                                             "(train.sad).")] = None,
-    n_demos: Annotated[int | None, typer.Option("--n-demos", help="M: how many demonstrations from the file's "
-                                                "start (train.n_demos).")] = None,
-    demo_unit: Annotated[str | None, typer.Option(help="What M counts: transitions (the paper's M) | episodes "
-                                                  "(train.demo_unit).")] = None,
-    iterations: Annotated[int | None, typer.Option(help="Adversarial rounds (train.iterations).")] = None,
-    plateau_window: Annotated[int | None, typer.Option(help="Stop early once the true return's moving average "
-                                                       "over this many rounds has plateaued; 0: off "
-                                                       "(train.plateau_window).")] = None,
-    disc_steps: Annotated[int | None, typer.Option(help="Discriminator steps per round (train.disc_steps).")] = None,
-    disc_batch: Annotated[int | None, typer.Option(help="Transitions per side per discriminator step "
-                                                   "(train.disc_batch).")] = None,
-    num_envs: Annotated[int | None, typer.Option(help="Worlds the generator runs at once (train.num_envs).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed (train.seed).")] = None,
+    algo: Annotated[str | None, flag("train.algo")] = None,
+    sgda: Annotated[bool | None, flag("train.sgda", "--sgda/--no-sgda")] = None,
+    sad: Annotated[bool | None, flag("train.sad", "--sad/--no-sad")] = None,
+    n_demos: Annotated[int | None, flag("train.n_demos", "--n-demos")] = None,
+    demo_unit: Annotated[str | None, flag("train.demo_unit")] = None,
+    iterations: Annotated[int | None, flag("train.iterations")] = None,
+    plateau_window: Annotated[int | None, flag("train.plateau_window")] = None,
+    disc_steps: Annotated[int | None, flag("train.disc_steps")] = None,
+    disc_batch: Annotated[int | None, flag("train.disc_batch")] = None,
+    num_envs: Annotated[int | None, flag("train.num_envs")] = None,
+    seed: Annotated[int | None, flag("train.seed")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue a killed run from its last checkpoint.")] = False,
     force: ForceOpt = False,
     params: ParamsOpt = None,
@@ -359,12 +347,9 @@ def retrain(
         "data/retrain"),
     n_agents: Annotated[int | None, typer.Option(help="Train at this N instead of the reward's (a reward on the "
                                                  "observation with one shared network only).")] = None,
-    iterations: Annotated[int | None, typer.Option(help="MAPPO rounds (train.iterations).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed (train.seed).")] = None,
-    reward_form: Annotated[str | None, typer.Option(help="g: AIRL's disentangled reward (GAIL: its logit) | "
-                                                    "shaped: AIRL's f = g + gamma h(s') - h(s) | soft: the "
-                                                    "adversarial generator's own, f - log pi "
-                                                    "(train.retrain_reward).")] = None,
+    iterations: Annotated[int | None, flag("train.iterations")] = None,
+    seed: Annotated[int | None, flag("train.seed")] = None,
+    reward_form: Annotated[str | None, flag("train.retrain_reward")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
@@ -383,13 +368,10 @@ def retrain(
 def evaluate(
     model: Annotated[Path, typer.Option(help="A run folder of sgf train.")] = Path("data/model"),
     out: Annotated[Path, typer.Option(help="Folder for metrics.json and the figures.")] = Path("data/eval"),
-    episodes: Annotated[int | None, typer.Option(help="Evaluation episodes, deterministic actions "
-                                                 "(evaluate.episodes).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed (evaluate.seed).")] = None,
-    expert: Annotated[str | None, typer.Option(help="Expert to compare with (default: the one that made the demos) "
-                                               "(evaluate.expert).")] = None,
-    clip: Annotated[bool | None, typer.Option("--clip/--no-clip", help="Also write OUT/clip.gif, the learned policy "
-                                              "beside the expert on the first episode (evaluate.clip).")] = None,
+    episodes: Annotated[int | None, flag("evaluate.episodes")] = None,
+    seed: Annotated[int | None, flag("evaluate.seed")] = None,
+    expert: Annotated[str | None, flag("evaluate.expert")] = None,
+    clip: Annotated[bool | None, flag("evaluate.clip", "--clip/--no-clip")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
@@ -405,17 +387,10 @@ def evaluate(
 
 # --- export and deploy to robots, the stand-in fleet, recording demos on robots -------------------
 
-FleetUrlOpt = Annotated[str | None, typer.Option("--url", help="rosbridge WebSocket URL, e.g. ws://192.168.1.10:9090; "
-                                                 "given alone it selects the rosbridge backend (deploy.url).")]
-BackendOpt = Annotated[str | None, typer.Option(
-    "--backend", help="rosbridge (roslibpy to a rosbridge_server or sgf standin) | sim (an in-process simulated "
-    "fleet on virtual time) (deploy.backend).")]
-RobotsOpt = Annotated[int | None, typer.Option(
-    "--robots", help="N alone: N Limos on /limoK/cmd_vel and /vrpn_client_node/limoK/pose, K = 1..N (for "
-    "pursuit the last is the prey); 0: the task's agents, +1 prey for pursuit (deploy.robots).")]
-FleetCfgOpt = Annotated[str | None, typer.Option(
-    "--config", help="Fleet YAML (robots, topics, drives, roles, arena, scale, limits, rate), or 'limo5' for the "
-    "packaged sample (deploy.config).")]
+FleetUrlOpt = Annotated[str | None, flag("deploy.url", "--url", more="; given alone it selects the rosbridge backend")]
+BackendOpt = Annotated[str | None, flag("deploy.backend", "--backend")]
+RobotsOpt = Annotated[int | None, flag("deploy.robots", "--robots")]
+FleetCfgOpt = Annotated[str | None, flag("deploy.config", "--config")]
 FaultOpt = Annotated[list[str] | None, typer.Option(
     "--fault", help="Inject a fault, KIND[:ROBOT][@START[-END]] with KIND freeze | drop | nan | yaw-flip | jump | "
     "socket-loss, times in s since the first command (repeatable).")]
@@ -434,9 +409,8 @@ def export(
     policy: Annotated[str, typer.Option(help="A trained policy: a folder with policy.pt, or the file.")] = (
         "data/expert"),
     out: Annotated[Path, typer.Option(help="Folder to write policy.onnx and policy.json.")] = Path("data/export"),
-    pairs: Annotated[int | None, typer.Option(help="Recorded input/output pairs deploy re-checks "
-                                              "(export.pairs).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Seeds the states the pairs are recorded on (export.seed).")] = None,
+    pairs: Annotated[int | None, flag("export.pairs")] = None,
+    seed: Annotated[int | None, flag("export.seed")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
@@ -468,17 +442,11 @@ def deploy(
     url: FleetUrlOpt = None,
     robots: RobotsOpt = None,
     config: FleetCfgOpt = None,
-    duration: Annotated[float | None, typer.Option(help="Seconds to run the loop (deploy.duration).")] = None,
-    rate: Annotated[float | None, typer.Option(help="Command rate, Hz; a multiple of 1/dt (deploy.rate; 0: the "
-                                               "fleet config's).")] = None,
-    arm: Annotated[bool | None, typer.Option(
-        "--arm/--no-arm", help="Allow non-zero commands to a non-loopback URL; without it a run there is a dry run "
-        "that publishes zeros (deploy.arm).")] = None,
-    heading_test: Annotated[bool | None, typer.Option(
-        "--heading-test/--no-heading-test", help="Preflight: nudge each robot forward a few cm and refuse to start "
-        "if it moves against its reported yaw (deploy.heading_test).")] = None,
-    seed: Annotated[int | None, typer.Option(
-        help="Sim backend start poses and noise; random policy (deploy.seed).")] = None,
+    duration: Annotated[float | None, flag("deploy.duration")] = None,
+    rate: Annotated[float | None, flag("deploy.rate")] = None,
+    arm: Annotated[bool | None, flag("deploy.arm", "--arm/--no-arm")] = None,
+    heading_test: Annotated[bool | None, flag("deploy.heading_test", "--heading-test/--no-heading-test")] = None,
+    seed: Annotated[int | None, flag("deploy.seed")] = None,
     fault: FaultOpt = None,
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
@@ -635,13 +603,10 @@ def cell(
 
 @app.command()
 def sweep(
-    backend: Annotated[str | None, typer.Option(help="local (a process pool) | ray (sweep.backend).")] = None,
-    address: Annotated[str | None, typer.Option(
-        help="Ray cluster to join, e.g. HOST:6379 or ray://HOST:10001; empty: start a local Ray "
-        "(sweep.address).")] = None,
-    jobs: Annotated[int | None, typer.Option("-j", "--jobs", help="Jobs at once; 0: the cores (local) or the "
-                                             "cluster's CPUs / threads (ray) (sweep.jobs).")] = None,
-    threads: Annotated[int | None, typer.Option(help="torch threads per job (sweep.threads).")] = None,
+    backend: Annotated[str | None, flag("sweep.backend")] = None,
+    address: Annotated[str | None, flag("sweep.address")] = None,
+    jobs: Annotated[int | None, flag("sweep.jobs", "-j", "--jobs")] = None,
+    threads: Annotated[int | None, flag("sweep.threads")] = None,
     paper: Annotated[bool, typer.Option(
         "--paper", help="Add the paper's full grid (sets paper.extent to \\[full]).")] = False,
     study: Annotated[bool, typer.Option(
@@ -678,8 +643,7 @@ def report(
         help="Folders (searched for metrics.json) or metrics files: grid cells and deploy runs.")] = None,
     out: Annotated[Path, typer.Option(help="Folder to write report.md, the tables, main_figure.png, "
                                       "report.json.")] = Path("data/report"),
-    paper_csv: Annotated[str | None, typer.Option(
-        "--paper", help="The published numbers (CSV); default: the copy packaged with sgf (report.paper).")] = None,
+    paper_csv: Annotated[str | None, flag("report.paper", "--paper")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,

@@ -1,11 +1,11 @@
 """`--help` shows the value each params-backed flag takes now: "Adversarial rounds (train.iterations) [now: 150]".
 
-A flag is backed by a key when its help names it as "(section.key)" (or "(section.key; ...)"), the section and
-key exist in sgf_cli.config, and the flag defaults to None (not given: the params file's value, as every such
-flag is declared). Only when help is rendered are the values read, through config.Params itself (so the
-dataclass defaults, params.yaml, --params and --set given on the same command line, and the coercion are the
-command's own); a params file that is missing gives the built-in defaults, one that cannot be read gives them
-too, as "[default: X]", with a note saying why. Nothing here imports torch.
+A flag is backed by a key when its help names it as "(section.key)" (or "(section.key; ...)"; sgf_cli.cli.flag
+writes it so), the section and key exist in sgf_cli.config, and the flag defaults to None (not given: the params
+file's value, as every such flag is declared). Only when help is rendered are the values read, through
+config.Params itself (so the dataclass defaults, params.yaml, --params and --set given on the same command line,
+and the coercion are the command's own); a params file that is missing gives the built-in defaults, one that
+cannot be read gives them too, as "[default: X]", with a note saying why. Nothing here imports torch.
 """
 
 from __future__ import annotations

@@ -43,7 +43,7 @@ def test_help_without_params_yaml_shows_the_dataclass_defaults(help_of):
     assert f"(train.iterations) [now: {TrainConfig().iterations}]." in out
     out = help_of("deploy", "--help")  # a group's own options too
     assert f"(deploy.url) [now: {DeployConfig().url}]." in out
-    assert f"(deploy.rate; 0: the fleet config's) [now: {DeployConfig().rate}]." in out
+    assert f"(deploy.rate) [now: {DeployConfig().rate}]." in out
     assert "(deploy.config) [now: '']." in out
 
 

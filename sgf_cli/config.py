@@ -1,6 +1,7 @@
 """Typed parameter models, one per params.yaml section, overridable from the command line.
 
-Precedence, lowest first: the dataclass defaults, params.yaml, `--set section.key=value`, explicit
+Each key is declared once, with `param`: its default, its help (its flag's and its params.yaml comment) and its
+range. Precedence, lowest first: the dataclass defaults, params.yaml, `--set section.key=value`, explicit
 flags. The file and the --set overrides are read once, into a `Params` the CLI hands to the stages; an
 unknown key or a value of the wrong type fails there, before any work, naming the key.
 """

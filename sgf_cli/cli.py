@@ -11,13 +11,17 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from sgf_cli import logs
+from sgf_cli.config import help_of
 from sgf_cli.errors import Interrupted, SafetyStop, SgfError
 from sgf_cli.help_params import Typer
+
+if TYPE_CHECKING:
+    from sgf_cli.config import Params, TaskConfig
 
 logger = logging.getLogger("sgf_cli.cli")  # by name: `python -m sgf_cli.cli` runs it as __main__
 HELP = {"help_option_names": ["-h", "--help"]}
@@ -60,36 +64,36 @@ def _root(
 
     logger.debug("sgf %s in %s: %s", __version__, Path.cwd(), " ".join(sys.argv[1:]))
 
+
+def flag(key: str, *decls: str, more: str = "") -> Any:
+    """The option of params key "section.key": the key's own help (sgf_cli.config), naming the key, so that
+    --help shows the value it takes now (sgf_cli.help_params); `more` adds what only the flag does."""
+    return typer.Option(*decls, help=f"{help_of(key)}{more} ({key}).")
+
+
 ParamsOpt = Annotated[Path | None, typer.Option("--params", help="params.yaml to read (default: ./params.yaml).")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override any key: section.key=value (repeatable).")]
-TaskOpt = Annotated[str | None, typer.Option("--task", help="rendezvous | pursuit | vicsek (task.name).")]
-AgentsOpt = Annotated[int | None, typer.Option("--n-agents", help="Number of agents (task.n_agents).")]
+TaskOpt = Annotated[str | None, flag("task.name", "--task")]
+AgentsOpt = Annotated[int | None, flag("task.n_agents", "--n-agents")]
 ForceOpt = Annotated[bool, typer.Option(
     "--force", help="Replace an --out folder that sgf did not write (never one that is or holds an input).")]
 
 
-def _params(path: Path | None) -> Path | None:
-    """The params file to read, checked whole (every section, key and type) before any work."""
-    from sgf_cli.config import params_path
+def _params(path: Path | None, sets: list[str] | None) -> Params:
+    """The command's params (the file and --set), read and checked whole before any work: the one Params it
+    hands to the stages."""
+    from sgf_cli.config import Params, params_path
 
     path = params_path(path)
-    key = (str(path.resolve()), path.stat().st_mtime_ns) if path is not None and path.is_file() else None
-    if path is not None and key not in _VALIDATED:
-        from sgf_cli.config import validate_file
-
-        validate_file(path)
-        _VALIDATED.add(key)
-        logger.debug("params: %s checked", path)
-    return path
+    p = Params.read(path, sets)
+    logger.debug("params: %s checked", path)
+    return p
 
 
-_VALIDATED: set[tuple[str, int] | None] = set()  # files checked in this process (path, mtime)
+def _task_cfg(p: Params, task: str | None, n_agents: int | None) -> TaskConfig:
+    from sgf_cli.config import TaskConfig
 
-
-def _task_cfg(params: Path | None, sets: list[str] | None, task: str | None, n_agents: int | None):
-    from sgf_cli.config import TaskConfig, load
-
-    return load(TaskConfig, "task", _params(params), sets, name=task, n_agents=n_agents)
+    return p.section(TaskConfig, name=task, n_agents=n_agents)
 
 
 # --- foundations -------------------------------------------------------------------------------
@@ -109,7 +113,7 @@ def rollout(
     """Run a policy on the true reward and print its return (a quick look at a task)."""
     from stages import rollout as stage
 
-    stage.run(_task_cfg(params, set_, task, n_agents), policy=policy, episodes=episodes, seed=seed)
+    stage.run(_task_cfg(_params(params, set_), task, n_agents), policy=policy, episodes=episodes, seed=seed)
 
 
 @app.command()
@@ -148,8 +152,8 @@ def render(
         stage.run_demos(demos, episode, out, steps=steps, every=every, fps=fps, dpi=dpi)
         return
     named = task is not None or n_agents is not None
-    stage.run_policies(_task_cfg(params, set_, task, n_agents), policy or [], out, prefer_file=not named, seed=seed,
-                       steps=steps, every=every, fps=fps, dpi=dpi)
+    stage.run_policies(_task_cfg(_params(params, set_), task, n_agents), policy or [], out, prefer_file=not named,
+                       seed=seed, steps=steps, every=every, fps=fps, dpi=dpi)
 
 
 @bench_app.command("envs")
@@ -211,7 +215,7 @@ def bench_train(
         ns = [int(x) for x in items(agents, "5,10,20")]
     except ValueError:
         raise SgfError(f"agents: expected integers, got {agents!r}") from None
-    stage.run_train(items(task, "rendezvous,pursuit,vicsek"), ns, rounds, warmup, _params(params), set_, csv_out,
+    stage.run_train(items(task, "rendezvous,pursuit,vicsek"), ns, _params(params, set_), rounds, warmup, csv_out,
                     threads=threads or None)
 
 
@@ -224,12 +228,9 @@ def train_expert(
                                       "metrics.json, learning_curve.png, dvclive/).")] = Path("data/expert"),
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
-    expert: Annotated[str | None, typer.Option(
-        help="auto (vicsek: the rule, else MAPPO) | mappo | scripted (the task's law or rule, evaluated, no "
-        "training) (train_expert.expert).")] = None,
-    iterations: Annotated[int | None, typer.Option(help="MAPPO iterations in all, counting resumed ones "
-                                                   "(train_expert.iterations).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed (train_expert.seed).")] = None,
+    expert: Annotated[str | None, flag("train_expert.expert")] = None,
+    iterations: Annotated[int | None, flag("train_expert.iterations")] = None,
+    seed: Annotated[int | None, flag("train_expert.seed")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue a killed run from OUT.partial/checkpoint.pt, "
                                          "or extend a finished one from OUT/checkpoint.pt to --iterations.")] = False,
     force: ForceOpt = False,
@@ -241,12 +242,12 @@ def train_expert(
 
     MAPPO starts from a DAgger fit to the task's teacher law (train_expert.warm_start: pursuit's
     cornering law, else the scripted one) and fine-tunes it on the true reward."""
-    from sgf_cli.config import TrainExpertConfig, load
+    from sgf_cli.config import TrainExpertConfig
     from stages import train_expert as stage
 
-    cfg = load(TrainExpertConfig, "train_expert", _params(params), set_, expert=expert, iterations=iterations,
-               seed=seed)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, out, resume=resume, force=force)
+    p = _params(params, set_)
+    cfg = p.section(TrainExpertConfig, expert=expert, iterations=iterations, seed=seed)
+    stage.run(_task_cfg(p, task, n_agents), cfg, out, resume=resume, force=force)
 
 
 @app.command()
@@ -255,27 +256,21 @@ def collect(
         "data/demos.parquet"),
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
-    expert: Annotated[str | None, typer.Option(
-        help="'scripted' (the task's law or rule, the Vicsek rule with its noise), another law of the task "
-        "(pursuit: 'cornering'), 'random', or a trained "
-        "checkpoint (a folder with policy.pt or expert.json, or a policy.pt file; deterministic actions) "
-        "(collect.expert).")] = None,
-    episodes: Annotated[int | None, typer.Option(help="Whole episodes to record (collect.episodes).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed; the same as `sgf rollout --seed` gives the "
-                                             "same episodes (collect.seed).")] = None,
-    with_obs: Annotated[bool | None, typer.Option(
-        "--with-obs/--no-obs", help="Also store obs/next_obs (derivable from the states) (collect.with_obs).")] = None,
+    expert: Annotated[str | None, flag("collect.expert")] = None,
+    episodes: Annotated[int | None, flag("collect.episodes")] = None,
+    seed: Annotated[int | None, flag("collect.seed")] = None,
+    with_obs: Annotated[bool | None, flag("collect.with_obs", "--with-obs/--no-obs")] = None,
     params: ParamsOpt = None,
     set_: SetOpt = None,
 ) -> None:
     """Roll out an expert for whole episodes and write its joint transitions, with the task, N, layouts,
     group and producer in the file's metadata."""
-    from sgf_cli.config import CollectConfig, load
+    from sgf_cli.config import CollectConfig
     from stages import collect as stage
 
-    cfg = load(CollectConfig, "collect", _params(params), set_, expert=expert, episodes=episodes, seed=seed,
-               with_obs=with_obs)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, out)
+    p = _params(params, set_)
+    cfg = p.section(CollectConfig, expert=expert, episodes=episodes, seed=seed, with_obs=with_obs)
+    stage.run(_task_cfg(p, task, n_agents), cfg, out)
 
 
 @app.command()
@@ -284,13 +279,9 @@ def augment(
         "data/demos.parquet"),
     out: Annotated[Path, typer.Option("--out", help="Augmented demo file to write.")] = Path(
         "data/demos_aug.parquet"),
-    group: Annotated[str | None, typer.Option(help="Group whose images to add, e.g. D4 (augment.group).")] = None,
-    approximate: Annotated[bool | None, typer.Option(
-        "--approximate/--exact", help="Accept a group that is not an exact symmetry of the task "
-        "(augment.approximate).")] = None,
-    check: Annotated[int | None, typer.Option(
-        help="Replay this many random augmented transitions through the simulator and print the largest "
-        "deviation from their stored next states (augment.check).")] = None,
+    group: Annotated[str | None, flag("augment.group")] = None,
+    approximate: Annotated[bool | None, flag("augment.approximate", "--approximate/--exact")] = None,
+    check: Annotated[int | None, flag("augment.check")] = None,
     task: Annotated[str | None, typer.Option(
         "--task", help="Refuse a file that is not of this task (with the task section of params.yaml and "
         "--n-agents); default: take the task from the file.")] = None,
@@ -301,11 +292,12 @@ def augment(
 ) -> None:
     """SGDA: write every row under every element of the group (|G| x the rows; the g column says which,
     the source column links each image to its source row) with the provenance in the metadata."""
-    from sgf_cli.config import AugmentConfig, load
+    from sgf_cli.config import AugmentConfig
     from stages import augment as stage
 
-    cfg = load(AugmentConfig, "augment", _params(params), set_, group=group, approximate=approximate, check=check)
-    expect = _task_cfg(params, set_, task, n_agents) if task is not None or n_agents is not None else None
+    p = _params(params, set_)
+    cfg = p.section(AugmentConfig, group=group, approximate=approximate, check=check)
+    expect = _task_cfg(p, task, n_agents) if task is not None or n_agents is not None else None
     stage.run(cfg, in_, out, expect)
 
 
@@ -320,24 +312,17 @@ def train(
         "data/model"),
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
-    algo: Annotated[str | None, typer.Option(help="ma-gail | ma-airl (train.algo).")] = None,
-    sgda: Annotated[bool | None, typer.Option("--sgda/--no-sgda", help="Learn from the D4-augmented demos "
-                                              "(train.sgda).")] = None,
-    sad: Annotated[bool | None, typer.Option("--sad/--no-sad", help="Symmetry-aware discriminator loss L + L_S "
-                                             "(train.sad).")] = None,
-    n_demos: Annotated[int | None, typer.Option("--n-demos", help="M: how many demonstrations from the file's "
-                                                "start (train.n_demos).")] = None,
-    demo_unit: Annotated[str | None, typer.Option(help="What M counts: transitions (the paper's M) | episodes "
-                                                  "(train.demo_unit).")] = None,
-    iterations: Annotated[int | None, typer.Option(help="Adversarial rounds (train.iterations).")] = None,
-    plateau_window: Annotated[int | None, typer.Option(help="Stop early once the true return's moving average "
-                                                       "over this many rounds has plateaued; 0: off "
-                                                       "(train.plateau_window).")] = None,
-    disc_steps: Annotated[int | None, typer.Option(help="Discriminator steps per round (train.disc_steps).")] = None,
-    disc_batch: Annotated[int | None, typer.Option(help="Transitions per side per discriminator step "
-                                                   "(train.disc_batch).")] = None,
-    num_envs: Annotated[int | None, typer.Option(help="Worlds the generator runs at once (train.num_envs).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed (train.seed).")] = None,
+    algo: Annotated[str | None, flag("train.algo")] = None,
+    sgda: Annotated[bool | None, flag("train.sgda", "--sgda/--no-sgda")] = None,
+    sad: Annotated[bool | None, flag("train.sad", "--sad/--no-sad")] = None,
+    n_demos: Annotated[int | None, flag("train.n_demos", "--n-demos")] = None,
+    demo_unit: Annotated[str | None, flag("train.demo_unit")] = None,
+    iterations: Annotated[int | None, flag("train.iterations")] = None,
+    plateau_window: Annotated[int | None, flag("train.plateau_window")] = None,
+    disc_steps: Annotated[int | None, flag("train.disc_steps")] = None,
+    disc_batch: Annotated[int | None, flag("train.disc_batch")] = None,
+    num_envs: Annotated[int | None, flag("train.num_envs")] = None,
+    seed: Annotated[int | None, flag("train.seed")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue a killed run from its last checkpoint.")] = False,
     force: ForceOpt = False,
     params: ParamsOpt = None,
@@ -345,14 +330,14 @@ def train(
 ) -> None:
     """Learn a reward and a policy from demonstrations: MA-GAIL or MA-AIRL with a MAPPO generator, with
     SGDA (augmented demos) and SAD (symmetry-aware discriminator). S-MA-AIRL is --sgda --sad."""
-    from sgf_cli.config import TrainConfig, load
+    from sgf_cli.config import TrainConfig
     from stages import train as stage
 
-    cfg = load(TrainConfig, "train", _params(params), set_, algo=algo, sgda=sgda, sad=sad, n_demos=n_demos,
-               demo_unit=demo_unit, iterations=iterations, plateau_window=plateau_window,
-               disc_steps=disc_steps, disc_batch=disc_batch,
-               num_envs=num_envs, seed=seed)
-    expect = _task_cfg(params, set_, task, n_agents) if task is not None or n_agents is not None else None
+    p = _params(params, set_)
+    cfg = p.section(TrainConfig, algo=algo, sgda=sgda, sad=sad, n_demos=n_demos, demo_unit=demo_unit,
+                    iterations=iterations, plateau_window=plateau_window, disc_steps=disc_steps,
+                    disc_batch=disc_batch, num_envs=num_envs, seed=seed)
+    expect = _task_cfg(p, task, n_agents) if task is not None or n_agents is not None else None
     stage.run(expect, cfg, demos, out, resume=resume, force=force)
 
 
@@ -364,12 +349,9 @@ def retrain(
         "data/retrain"),
     n_agents: Annotated[int | None, typer.Option(help="Train at this N instead of the reward's (a reward on the "
                                                  "observation with one shared network only).")] = None,
-    iterations: Annotated[int | None, typer.Option(help="MAPPO rounds (train.iterations).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed (train.seed).")] = None,
-    reward_form: Annotated[str | None, typer.Option(help="g: AIRL's disentangled reward (GAIL: its logit) | "
-                                                    "shaped: AIRL's f = g + gamma h(s') - h(s) | soft: the "
-                                                    "adversarial generator's own, f - log pi "
-                                                    "(train.retrain_reward).")] = None,
+    iterations: Annotated[int | None, flag("train.iterations")] = None,
+    seed: Annotated[int | None, flag("train.seed")] = None,
+    reward_form: Annotated[str | None, flag("train.retrain_reward")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
@@ -377,11 +359,10 @@ def retrain(
     """Train a fresh MAPPO policy on the frozen reward a `sgf train` run learned (no discriminator update, no
     demonstration) with the train section's generator keys; `sgf evaluate --model OUT` scores it on the true
     reward. What IRL gives that imitation does not: a reward that teaches from scratch."""
-    from sgf_cli.config import TrainConfig, load
+    from sgf_cli.config import TrainConfig
     from stages import retrain as stage
 
-    cfg = load(TrainConfig, "train", _params(params), set_, iterations=iterations, seed=seed,
-               retrain_reward=reward_form)
+    cfg = _params(params, set_).section(TrainConfig, iterations=iterations, seed=seed, retrain_reward=reward_form)
     stage.run(cfg, reward, out, n_agents=n_agents, force=force)
 
 
@@ -389,51 +370,40 @@ def retrain(
 def evaluate(
     model: Annotated[Path, typer.Option(help="A run folder of sgf train.")] = Path("data/model"),
     out: Annotated[Path, typer.Option(help="Folder for metrics.json and the figures.")] = Path("data/eval"),
-    episodes: Annotated[int | None, typer.Option(help="Evaluation episodes, deterministic actions "
-                                                 "(evaluate.episodes).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Random seed (evaluate.seed).")] = None,
-    expert: Annotated[str | None, typer.Option(help="Expert to compare with (default: the one that made the demos) "
-                                               "(evaluate.expert).")] = None,
-    clip: Annotated[bool | None, typer.Option("--clip/--no-clip", help="Also write OUT/clip.gif, the learned policy "
-                                              "beside the expert on the first episode (evaluate.clip).")] = None,
+    episodes: Annotated[int | None, flag("evaluate.episodes")] = None,
+    seed: Annotated[int | None, flag("evaluate.seed")] = None,
+    expert: Annotated[str | None, flag("evaluate.expert")] = None,
+    clip: Annotated[bool | None, flag("evaluate.clip", "--clip/--no-clip")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
 ) -> None:
     """True return of a learned policy beside the expert and a random policy, the normalised score, and how
     well the learned reward explains the true one (correlations, reward landscape), and a clip to watch."""
-    from sgf_cli.config import EvaluateConfig, load
+    from sgf_cli.config import EvaluateConfig
     from stages import evaluate as stage
 
-    cfg = load(EvaluateConfig, "evaluate", _params(params), set_, episodes=episodes, seed=seed, expert=expert,
-               clip=clip)
+    cfg = _params(params, set_).section(EvaluateConfig, episodes=episodes, seed=seed, expert=expert, clip=clip)
     stage.run(None, cfg, model, out, force=force)
 
 
 # --- export and deploy to robots, the stand-in fleet, recording demos on robots -------------------
 
-FleetUrlOpt = Annotated[str | None, typer.Option("--url", help="rosbridge WebSocket URL, e.g. ws://192.168.1.10:9090; "
-                                                 "given alone it selects the rosbridge backend (deploy.url).")]
-BackendOpt = Annotated[str | None, typer.Option(
-    "--backend", help="rosbridge (roslibpy to a rosbridge_server or sgf standin) | sim (an in-process simulated "
-    "fleet on virtual time) (deploy.backend).")]
-RobotsOpt = Annotated[int | None, typer.Option(
-    "--robots", help="N alone: N Limos on /limoK/cmd_vel and /vrpn_client_node/limoK/pose, K = 1..N (for "
-    "pursuit the last is the prey); 0: the task's agents, +1 prey for pursuit (deploy.robots).")]
-FleetCfgOpt = Annotated[str | None, typer.Option(
-    "--config", help="Fleet YAML (robots, topics, drives, roles, arena, scale, limits, rate), or 'limo5' for the "
-    "packaged sample (deploy.config).")]
+FleetUrlOpt = Annotated[str | None, flag("deploy.url", "--url", more="; given alone it selects the rosbridge backend")]
+BackendOpt = Annotated[str | None, flag("deploy.backend", "--backend")]
+RobotsOpt = Annotated[int | None, flag("deploy.robots", "--robots")]
+FleetCfgOpt = Annotated[str | None, flag("deploy.config", "--config")]
 FaultOpt = Annotated[list[str] | None, typer.Option(
     "--fault", help="Inject a fault, KIND[:ROBOT][@START[-END]] with KIND freeze | drop | nan | yaw-flip | jump | "
     "socket-loss, times in s since the first command (repeatable).")]
 
 
-def _deploy_cfg(params, set_, **flags):
-    from sgf_cli.config import DeployConfig, load
+def _deploy_cfg(p: Params, **flags):
+    from sgf_cli.config import DeployConfig
 
     if flags.get("url") is not None and flags.get("backend") is None:
         flags["backend"] = "rosbridge"  # an explicit URL means a bridge, whatever params.yaml's backend says
-    return load(DeployConfig, "deploy", _params(params), set_, **flags)
+    return p.section(DeployConfig, **flags)
 
 
 @app.command()
@@ -441,9 +411,8 @@ def export(
     policy: Annotated[str, typer.Option(help="A trained policy: a folder with policy.pt, or the file.")] = (
         "data/expert"),
     out: Annotated[Path, typer.Option(help="Folder to write policy.onnx and policy.json.")] = Path("data/export"),
-    pairs: Annotated[int | None, typer.Option(help="Recorded input/output pairs deploy re-checks "
-                                              "(export.pairs).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Seeds the states the pairs are recorded on (export.seed).")] = None,
+    pairs: Annotated[int | None, flag("export.pairs")] = None,
+    seed: Annotated[int | None, flag("export.seed")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
@@ -451,10 +420,10 @@ def export(
     """policy.pt -> policy.onnx (embedded weights, dynamic batch and agent axes, raw observations in, mean
     actions out) + policy.json (layouts, normalisation, action box, dynamics, roles, arena, sha256 of both
     files, task, recorded input/output pairs), checked with onnxruntime before writing."""
-    from sgf_cli.config import ExportConfig, load
+    from sgf_cli.config import ExportConfig
     from stages import export as stage
 
-    cfg = load(ExportConfig, "export", _params(params), set_, pairs=pairs, seed=seed)
+    cfg = _params(params, set_).section(ExportConfig, pairs=pairs, seed=seed)
     stage.run(cfg, policy, out, force=force)
 
 
@@ -475,17 +444,11 @@ def deploy(
     url: FleetUrlOpt = None,
     robots: RobotsOpt = None,
     config: FleetCfgOpt = None,
-    duration: Annotated[float | None, typer.Option(help="Seconds to run the loop (deploy.duration).")] = None,
-    rate: Annotated[float | None, typer.Option(help="Command rate, Hz; a multiple of 1/dt (deploy.rate; 0: the "
-                                               "fleet config's).")] = None,
-    arm: Annotated[bool | None, typer.Option(
-        "--arm/--no-arm", help="Allow non-zero commands to a non-loopback URL; without it a run there is a dry run "
-        "that publishes zeros (deploy.arm).")] = None,
-    heading_test: Annotated[bool | None, typer.Option(
-        "--heading-test/--no-heading-test", help="Preflight: nudge each robot forward a few cm and refuse to start "
-        "if it moves against its reported yaw (deploy.heading_test).")] = None,
-    seed: Annotated[int | None, typer.Option(
-        help="Sim backend start poses and noise; random policy (deploy.seed).")] = None,
+    duration: Annotated[float | None, flag("deploy.duration")] = None,
+    rate: Annotated[float | None, flag("deploy.rate")] = None,
+    arm: Annotated[bool | None, flag("deploy.arm", "--arm/--no-arm")] = None,
+    heading_test: Annotated[bool | None, flag("deploy.heading_test", "--heading-test/--no-heading-test")] = None,
+    seed: Annotated[int | None, flag("deploy.seed")] = None,
     fault: FaultOpt = None,
     task: TaskOpt = None,
     n_agents: AgentsOpt = None,
@@ -502,11 +465,12 @@ def deploy(
         return
     from stages import deploy as stage
 
-    cfg = _deploy_cfg(params, set_, backend=backend, url=url, robots=robots, config=config, duration=duration,
-                      rate=rate, arm=arm, heading_test=heading_test, seed=seed)
+    p = _params(params, set_)
+    cfg = _deploy_cfg(p, backend=backend, url=url, robots=robots, config=config, duration=duration, rate=rate,
+                      arm=arm, heading_test=heading_test, seed=seed)
     # An export says which task, N and roles it plays; params.yaml's task only for the built-in policies.
     named = task is not None or n_agents is not None or policy in stage.BUILTIN
-    stage.run(_task_cfg(params, set_, task, n_agents) if named else None, cfg, policy, out, fault, force=force)
+    stage.run(_task_cfg(p, task, n_agents) if named else None, cfg, policy, out, fault, force=force)
 
 
 @deploy_app.command("check")
@@ -530,8 +494,9 @@ def deploy_check(
     command-to-pose latency. Exit 2 naming every problem."""
     from stages import deploy as stage
 
-    cfg = _deploy_cfg(params, set_, backend=backend, url=url, robots=robots, config=config, arm=arm)
-    stage.run_check(_task_cfg(params, set_, task, n_agents), cfg, listen, out)
+    p = _params(params, set_)
+    cfg = _deploy_cfg(p, backend=backend, url=url, robots=robots, config=config, arm=arm)
+    stage.run_check(_task_cfg(p, task, n_agents), cfg, listen, out)
 
 
 @app.command()
@@ -566,8 +531,8 @@ def standin(
     from stages import standin as stage
 
     sim = SimParams(noise_pos=noise, pose_latency=pose_latency, cmd_latency=cmd_latency)
-    stage.run(_task_cfg(params, set_, task, n_agents), robots, config, host, port, seed, mocap_rate, fault, log,
-              duration, drive, sim)
+    stage.run(_task_cfg(_params(params, set_), task, n_agents), robots, config, host, port, seed, mocap_rate, fault,
+              log, duration, drive, sim)
 
 
 @app.command()
@@ -591,8 +556,9 @@ def record(
     the task's point-mass dynamics, the commands kept as an extra column; metadata marks it as recorded."""
     from stages import record as stage
 
-    cfg = _deploy_cfg(params, set_, backend="rosbridge", url=url, robots=robots, config=config)
-    stage.run(_task_cfg(params, set_, task, n_agents), cfg, duration, out, smooth)
+    p = _params(params, set_)
+    cfg = _deploy_cfg(p, backend="rosbridge", url=url, robots=robots, config=config)
+    stage.run(_task_cfg(p, task, n_agents), cfg, duration, out, smooth)
 
 
 @bench_app.command("deploy")
@@ -634,18 +600,15 @@ def cell(
     dvc.yaml's grid stages run this; `sgf sweep` runs the same code."""
     from stages import cell as stage
 
-    stage.run(stage.make_cell(root, task, n_agents, demos, algo, variant, seed), _params(params), set_)
+    stage.run(stage.make_cell(root, task, n_agents, demos, algo, variant, seed), _params(params, set_))
 
 
 @app.command()
 def sweep(
-    backend: Annotated[str | None, typer.Option(help="local (a process pool) | ray (sweep.backend).")] = None,
-    address: Annotated[str | None, typer.Option(
-        help="Ray cluster to join, e.g. HOST:6379 or ray://HOST:10001; empty: start a local Ray "
-        "(sweep.address).")] = None,
-    jobs: Annotated[int | None, typer.Option("-j", "--jobs", help="Jobs at once; 0: the cores (local) or the "
-                                             "cluster's CPUs / threads (ray) (sweep.jobs).")] = None,
-    threads: Annotated[int | None, typer.Option(help="torch threads per job (sweep.threads).")] = None,
+    backend: Annotated[str | None, flag("sweep.backend")] = None,
+    address: Annotated[str | None, flag("sweep.address")] = None,
+    jobs: Annotated[int | None, flag("sweep.jobs", "-j", "--jobs")] = None,
+    threads: Annotated[int | None, flag("sweep.threads")] = None,
     paper: Annotated[bool, typer.Option(
         "--paper", help="Add the paper's full grid (sets paper.extent to \\[full]).")] = False,
     study: Annotated[bool, typer.Option(
@@ -660,19 +623,18 @@ def sweep(
     """Run the grid's teams (expert, demos, augmented demos) and cells in parallel, writing exactly what
     dvc.yaml's grid stages write. A failing job is reported with its error and the others go on; a rerun
     skips complete cells and redoes half-written or stale ones. Exits 1 if any job failed."""
-    from sgf_cli.config import SweepConfig, load
+    from sgf_cli.config import SweepConfig
     from stages import sweep as stage
 
-    p = _params(params)
-    sets = [*(set_ or []), *(["paper.extent=[full]"] if paper else [])]
-    cfg = load(SweepConfig, "sweep", p, sets, backend=backend, address=address, jobs=jobs, threads=threads)
+    p = _params(params, [*(set_ or []), *(["paper.extent=[full]"] if paper else [])])
+    cfg = p.section(SweepConfig, backend=backend, address=address, jobs=jobs, threads=threads)
     cells = None
     if study:
         from stages import study as study_stage
 
-        cells = study_stage.cells(p, sets)
-    result = stage.run(p, sets, cfg, match=(lambda i: match in i) if match else None, force=force,
-                       dry_run=dry_run, cells=cells)
+        cells = study_stage.cells(p)
+    result = stage.run(p, cfg, match=(lambda i: match in i) if match else None, force=force, dry_run=dry_run,
+                       cells=cells)
     if result.failed:
         raise typer.Exit(1)
 
@@ -683,8 +645,7 @@ def report(
         help="Folders (searched for metrics.json) or metrics files: grid cells and deploy runs.")] = None,
     out: Annotated[Path, typer.Option(help="Folder to write report.md, the tables, main_figure.png, "
                                       "report.json.")] = Path("data/report"),
-    paper_csv: Annotated[str | None, typer.Option(
-        "--paper", help="The published numbers (CSV); default: the copy packaged with sgf (report.paper).")] = None,
+    paper_csv: Annotated[str | None, flag("report.paper", "--paper")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
@@ -693,11 +654,10 @@ def report(
     ablation, the agent-count and real-robot tables, as Markdown. Each cell: our mean ± std over seeds, the
     paper's value, and whether the paper's direction holds: only at p < 0.05 by a one-sided Mann-Whitney test,
     Holm-corrected over all the report's comparisons, else 'not shown' with the effect and its 95% CI."""
-    from sgf_cli.config import ReportConfig, load
+    from sgf_cli.config import ReportConfig
     from stages import report as stage
 
-    p = _params(params)
-    cfg = load(ReportConfig, "report", p, set_, paper=paper_csv)
+    cfg = _params(params, set_).section(ReportConfig, paper=paper_csv)
     stage.run(cfg, inputs or stage.default_inputs(), out, force=force)
 
 
@@ -720,10 +680,10 @@ def study(
     seeds, log axis), demos to 90% of the expert, the symmetry multiplier, the reward recovery, and the
     claims tested at the confirmatory M (one-sided Mann-Whitney, Holm). Run the cells with `sgf sweep
     --study`."""
-    from sgf_cli.config import StudyConfig, load
+    from sgf_cli.config import StudyConfig
     from stages import study as stage
 
-    cfg = load(StudyConfig, "study", _params(params), set_)
+    cfg = _params(params, set_).section(StudyConfig)
     if choose_plateau:
         if not inputs:  # study.root holds the test seeds, on which nothing may be chosen
             raise SgfError("study --choose-plateau: name the folder of the validation seeds' cells (e.g. "

@@ -22,7 +22,7 @@ def _params() -> dict:
 
 
 def test_params_yaml_validates():
-    config.validate_file(PARAMS)
+    config.Params.read(PARAMS)
 
 
 def test_params_yaml_has_every_section_and_key():
@@ -58,7 +58,7 @@ def _write(tmp_path: Path, edit) -> Path:
 def test_bad_params_name_the_key(tmp_path, edit, message):
     p = _write(tmp_path, edit)
     with pytest.raises(SgfError, match=message):
-        config.validate_file(p)
+        config.Params.read(p)
 
 
 @pytest.mark.parametrize("argv", [
@@ -72,9 +72,6 @@ def test_every_command_checks_the_whole_file_first(tmp_path, monkeypatch, argv):
     """A typo in any section stops any command before it does anything, naming the key."""
     p = _write(tmp_path, lambda d: d["train"].update(n_demo=100))
     monkeypatch.chdir(tmp_path)
-    from sgf_cli import cli
-
-    cli._VALIDATED.clear()
     res = CliRunner().invoke(app, [*argv, "--params", str(p), "--set", "train.seed=1"])
     assert res.exit_code != 0
     assert isinstance(res.exception, SgfError) and "train.n_demo: unknown parameter" in str(res.exception)
@@ -82,14 +79,14 @@ def test_every_command_checks_the_whole_file_first(tmp_path, monkeypatch, argv):
 
 
 def test_set_overrides_any_key_and_checks_it():
-    grid = config.load(config.GridConfig, "grid", PARAMS, ["grid.seeds=[3, 4, 5]", "grid.demos=[300]"])
+    grid = config.Params.read(PARAMS, ["grid.seeds=[3, 4, 5]", "grid.demos=[300]"]).section(config.GridConfig)
     assert grid.seeds == [3, 4, 5] and grid.demos == [300]
     with pytest.raises(SgfError, match=r"grid.seeds\[0\]: expected an integer"):
-        config.load(config.GridConfig, "grid", PARAMS, ["grid.seeds=[x]"])
+        config.Params.read(PARAMS, ["grid.seeds=[x]"])
     with pytest.raises(SgfError, match="--set train.n_demo: unknown parameter"):
-        config.load(config.GridConfig, "grid", PARAMS, ["train.n_demo=3"])
+        config.Params.read(PARAMS, ["train.n_demo=3"])
     with pytest.raises(SgfError, match="--set: unknown section 'trian'"):
-        config.load(config.GridConfig, "grid", PARAMS, ["trian.n_demos=3"])
+        config.Params.read(PARAMS, ["trian.n_demos=3"])
 
 
 @pytest.mark.parametrize(("args", "message"), [
@@ -130,3 +127,43 @@ def test_version_short_help_and_completion(monkeypatch, capsys):
         assert code == 0 and "Usage: " in out and "Options" in out, args
     code, out, _ = run_cli(monkeypatch, capsys, "--help")
     assert "--install-completion" in out
+
+
+def test_every_key_is_declared_with_its_help_and_params_yaml_comments_it():
+    """A key's help is written once (config.param): params.yaml's comments are made from it (sgf_cli.params_doc),
+    so a changed help or a new key shows here until `python -m sgf_cli.params_doc` is run."""
+    from sgf_cli import params_doc
+
+    for section, cls in config.SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            assert "help" in f.metadata and "range" in f.metadata, f"{section}.{f.name}: declare it with config.param"
+    text = PARAMS.read_text()
+    assert params_doc.comment(text) == text, "params.yaml's comments differ from the keys' help: run " \
+                                             "python -m sgf_cli.params_doc"
+
+
+def test_the_generator_takes_every_field_from_a_key():
+    """No MappoConfig field is left to the library's defaults (which DVC cannot see): each comes from one of the
+    shared PPO keys, in train-expert's section and in train's."""
+    from sgf_cli.marl.mappo import MappoConfig
+
+    library = {f.name for f in dataclasses.fields(MappoConfig)} - {"freeze_actor_norm"}
+    assert library == {f.name for f in dataclasses.fields(config.PpoKeys)} - {"layers"}
+    for cls in (config.TrainExpertConfig, config.TrainConfig):
+        cfg = cls()
+        mappo = config.mappo_config(cfg)
+        assert mappo.hidden == (cfg.hidden,) * cfg.layers and mappo.critic_hidden == (cfg.critic_hidden,) * cfg.layers
+        assert all(getattr(mappo, k) == getattr(cfg, k) for k in library - {"hidden", "critic_hidden"}), cls
+
+
+def test_the_committed_study_cells_stay_complete(monkeypatch):
+    """A key joining params.yaml at the value it had hashes as absent (stages.cell): the cells made before it,
+    committed under study.root, are still complete."""
+    from stages import study
+    from stages.cell import cell_job, cell_state
+
+    monkeypatch.chdir(ROOT)
+    params = config.Params.read(PARAMS)
+    jobs = [cell_job(c, params) for c in study.cells(params) if c.metrics.is_file()]
+    assert jobs and all(cell_state(j) == "complete" for j in jobs), [j.cell.id for j in jobs
+                                                                      if cell_state(j) != "complete"]

@@ -119,6 +119,7 @@ stages:
       - ${root}/teams/${item.task}-n${item.agents}/demos.parquet
       - ${root}/teams/${item.task}-n${item.agents}/demos_aug.parquet
       - stages/cell.py  # sgf train, then sgf evaluate: the code of both
+      - stages/grid.py
       - stages/train.py
       - stages/tracking.py
       - stages/evaluate.py

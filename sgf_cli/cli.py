@@ -599,8 +599,9 @@ def cell(
     evaluate with the evaluate section's, write ROOT/cells/ID/{model,eval,metrics.json} (metrics.json last).
     dvc.yaml's grid stages run this; `sgf sweep` runs the same code."""
     from stages import cell as stage
+    from stages.grid import make_cell
 
-    stage.run(stage.make_cell(root, task, n_agents, demos, algo, variant, seed), _params(params, set_))
+    stage.run(make_cell(root, task, n_agents, demos, algo, variant, seed), _params(params, set_))
 
 
 @app.command()

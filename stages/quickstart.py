@@ -93,7 +93,7 @@ def standin(robots: int, log: Path) -> Iterator[str]:
 
 def main() -> None:
     from stages import export, report, sweep
-    from stages.cell import Cell, grid_cells
+    from stages.grid import Cell, grid_cells
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # as the sgf command: small tensors, one thread each
     logs.configure()  # as the sgf command: the stages' notes and warnings on stderr

@@ -77,7 +77,7 @@ def watch_page(inputs: list[Path], out: Path) -> str:
 
 def default_inputs() -> list[Path]:
     """Where the grid, the paper's grid and deploy runs land, those that exist (the grid if none does)."""
-    from stages.cell import GRID_ROOT, PAPER_ROOT
+    from stages.grid import GRID_ROOT, PAPER_ROOT
 
     found = [d for d in (Path(GRID_ROOT), Path(PAPER_ROOT), Path("data/deploy")) if d.exists()]
     return found or [Path(GRID_ROOT)]

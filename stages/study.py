@@ -17,7 +17,7 @@ from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import study as st
 from sgf_cli.evaluation.report import read_paper
 from sgf_cli.methods import method_label
-from stages.cell import Cell, study_cells
+from stages.grid import Cell, study_cells
 from stages.io import atomic_dir, claim, finite_json
 from stages.report import find_metrics, paper_text
 

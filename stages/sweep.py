@@ -40,18 +40,8 @@ import typer
 from sgf_cli.config import Params, SweepConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.logs import progress
-from stages.cell import (
-    Cell,
-    CellJob,
-    TeamJob,
-    cell_job,
-    cell_state,
-    clear_cell,
-    clear_team,
-    expand,
-    team_complete,
-    team_job,
-)
+from stages.cell import cell_state, clear_cell, clear_team, team_complete
+from stages.grid import Cell, CellJob, TeamJob, cell_job, expand, team_job
 from stages.io import SCORES, scores, write_json
 
 WORKER_ENV = {"TQDM_MININTERVAL": "15"}  # cells' own bars go to their logs: a line every 15 s is plenty

@@ -16,7 +16,7 @@ from sgf_cli.marl.bc import BcConfig, behaviour_clone
 from sgf_cli.marl.policy import GaussianActor
 from sgf_cli.methods import VARIANT_FLAGS, has_variant, variant_of
 from stages import evaluate, train
-from stages.cell import _product
+from stages.grid import _product
 
 BC = replace(TINY, algo="bc", sad=False, bc_steps=600)
 

@@ -24,7 +24,7 @@ import pytest
 import yaml
 
 from sgf_cli import config
-from stages.cell import expand
+from stages.grid import expand
 from stages.io import scores
 
 ROOT = Path(__file__).resolve().parents[1]

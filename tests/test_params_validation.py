@@ -157,10 +157,11 @@ def test_the_generator_takes_every_field_from_a_key():
 
 
 def test_the_committed_study_cells_stay_complete(monkeypatch):
-    """A key joining params.yaml at the value it had hashes as absent (stages.cell): the cells made before it,
+    """A key joining params.yaml at the value it had hashes as absent (stages.grid): the cells made before it,
     committed under study.root, are still complete."""
     from stages import study
-    from stages.cell import cell_job, cell_state
+    from stages.cell import cell_state
+    from stages.grid import cell_job
 
     monkeypatch.chdir(ROOT)
     params = config.Params.read(PARAMS)

@@ -124,7 +124,7 @@ def test_the_retrain_form_rehashes_only_the_cells_that_retrain(tmp_path):
     same), and an unfinished run may resume under another form."""
     from dataclasses import replace as dc_replace
 
-    from stages.cell import Cell, cell_job
+    from stages.grid import Cell, cell_job
     from stages.train import RESUMABLE
 
     params = Params({"train": {"iterations": 3}})

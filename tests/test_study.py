@@ -14,7 +14,7 @@ from sgf_cli.config import Params, StudyConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import stats as sst
 from sgf_cli.evaluation import study as st
-from stages.cell import cell_job, expand, study_cells, team_job
+from stages.grid import cell_job, expand, study_cells, team_job
 from tests.cli_support import run_cli
 
 # The normalised score a method reaches at M: the S- method gets there with 1/5 of the demos.
@@ -162,7 +162,7 @@ def test_study_config_is_checked():
 
 
 def test_confirm_seeds_add_cells_only_at_the_confirmatory_m_and_retrain_follows_its_seeds():
-    from stages.cell import study_cells
+    from stages.grid import study_cells
 
     cfg = StudyConfig(extent=["full"], tasks=["rendezvous"], demos={"rendezvous": [30, 300]},
                       algos=["ma-airl", "bc"], seeds=[0, 1], confirm={"rendezvous": 300}, confirm_seeds=[0, 1, 2, 3],

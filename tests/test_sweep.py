@@ -16,7 +16,8 @@ from typer.testing import CliRunner
 from sgf_cli.cli import app
 from sgf_cli.config import Params, SweepConfig
 from stages import sweep
-from stages.cell import Cell, team_complete
+from stages.cell import team_complete
+from stages.grid import Cell
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD = [Cell("data/grid", "rendezvous", 3, 20, "ma-gail", v, 0) for v in ("none", "sad")]
@@ -206,7 +207,7 @@ def test_a_worker_pays_the_one_off_imports_before_its_first_cell():
 def test_a_complete_cell_without_scores_gets_them(tmp_path, monkeypatch):
     """A cell made before cells wrote scores.json is complete (its metrics.json holds the job's hash), and the
     sweep, which has nothing to rerun, writes the scores DVC declares instead of leaving `dvc commit` to fail."""
-    from stages.cell import Cell, cell_job
+    from stages.grid import Cell, cell_job
 
     monkeypatch.chdir(tmp_path)
     params = Params.read(tiny_params(tmp_path / "params.yaml", [20], ["sad"]))

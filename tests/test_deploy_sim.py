@@ -73,7 +73,8 @@ def test_rendezvous_converges_safely_and_ends_with_zeros(drive):
 def test_scripted_beats_random_on_cumulative_distance():
     good = _run(duration=8.0)
     bad = _run(duration=8.0, policy="random")
-    assert run_metrics(*good)["cumulative_distance"] < 0.8 * run_metrics(*bad)["cumulative_distance"]
+    distance = [run_metrics(ctl, res)["cumulative_distance"] for ctl, res, *_ in (good, bad)]
+    assert distance[0] < 0.8 * distance[1]
 
 
 def test_frozen_pose_stops_that_robot_within_the_timeout():
@@ -140,7 +141,8 @@ def test_pursuit_with_a_prey_robot():
     assert good[1].completed and bad[1].completed
     assert not good[2]["collisions"] and not good[2]["exits"]
     assert 4 not in {int(i) for i in np.array(good[2]["commands"])[:, 1]}  # the prey is never commanded
-    assert run_metrics(*good)["cumulative_distance"] < run_metrics(*bad)["cumulative_distance"]
+    distance = [run_metrics(ctl, res)["cumulative_distance"] for ctl, res, *_ in (good, bad)]
+    assert distance[0] < distance[1]
 
 
 def test_fleet_must_match_the_task():

@@ -296,6 +296,49 @@ def _terminated(signum, frame) -> None:
     raise SystemExit(143)
 
 
+class _Schedule:
+    """Teams first; a team's cells once it is made (or failed with it); a job a broken pool took gets one more
+    try, since a neighbour may have killed the pool."""
+
+    def __init__(self, teams: list[TeamJob], cells: list[CellJob], result: SweepResult):
+        self.result = result
+        self.waiting: dict[Any, list[CellJob]] = {}  # team -> its cells
+        for j in cells:
+            self.waiting.setdefault(j.cell.team, []).append(j)
+        making = {t.team for t in teams}
+        self.queue: list[TeamJob | CellJob] = [*teams, *(j for team, js in self.waiting.items() if team not in making
+                                                         for j in js)]
+        self.inflight: dict[Any, TeamJob | CellJob] = {}
+        self.retried: set[str] = set()
+
+    def drain(self, backend: _Local | _Ray, bar) -> None:
+        while self.queue or self.inflight:
+            while self.queue and len(self.inflight) < backend.jobs:
+                job = self.queue.pop(0)
+                self.inflight[backend.submit(job)] = job
+            for handle, (status, msg) in backend.wait(list(self.inflight)):
+                self._finished(self.inflight.pop(handle), status, msg, bar)
+
+    def _finished(self, job: TeamJob | CellJob, status: str, msg: str, bar) -> None:
+        name = _name(job)
+        if status == "broken" and name not in self.retried:
+            self.retried.add(name)
+            self.queue.insert(0, job)
+            return
+        bar.update()
+        if status == "ok":
+            self.result.done.append(name)
+            if isinstance(job, TeamJob):
+                self.queue += self.waiting.get(job.team, [])
+        else:
+            self.result.failed[name] = msg
+            logger.warning("failed %s: %s (log: %s)", name, msg, _log_path(job))
+            if isinstance(job, TeamJob):
+                for cj in self.waiting.get(job.team, []):
+                    self.result.failed[_name(cj)] = f"its team {job.team.name} failed"
+                    bar.update()
+        bar.set_postfix(failed=len(self.result.failed))
+
 
 def plan(params: Params, match: Callable[[str], bool] | None = None, force: bool = False,
          cells: list[Cell] | None = None) -> tuple[list[TeamJob], list[CellJob], list[CellJob]]:
@@ -339,43 +382,14 @@ def run(params: Params, cfg: SweepConfig, match: Callable[[str], bool] | None = 
     for t in tjobs:
         clear_team(t.team)
     backend = _Local(jobs, threads) if cfg.backend == "local" else _Ray(cfg.address, jobs, threads)
-    waiting: dict[Any, list[CellJob]] = {}  # team -> its cells
-    for j in todo:
-        waiting.setdefault(j.cell.team, []).append(j)
-    ready = [j for team, js in waiting.items() if team not in {t.team for t in tjobs} for j in js]
-    queue: list[TeamJob | CellJob] = [*tjobs, *ready]
-    inflight: dict[Any, TeamJob | CellJob] = {}
-    attempts: dict[str, int] = {}
+    schedule = _Schedule(tjobs, todo, result)
     aborted = True
     previous = signal.signal(signal.SIGTERM, _terminated) if threading.current_thread() is threading.main_thread() \
         else None
     try:
         with progress(total=len(tjobs) + len(todo), desc=f"sweep ({cfg.backend}, {backend.jobs} at once)",
                       unit="job") as bar:
-            while queue or inflight:
-                while queue and len(inflight) < backend.jobs:
-                    job = queue.pop(0)
-                    inflight[backend.submit(job)] = job
-                for handle, (status, msg) in backend.wait(list(inflight)):
-                    job = inflight.pop(handle)
-                    name = _name(job)
-                    if status == "broken" and attempts.get(name, 0) == 0:
-                        attempts[name] = 1
-                        queue.insert(0, job)  # a neighbour may have killed the pool: one more try
-                        continue
-                    bar.update()
-                    if status == "ok":
-                        result.done.append(name)
-                        if isinstance(job, TeamJob):
-                            queue += waiting.get(job.team, [])
-                    else:
-                        result.failed[name] = msg
-                        logger.warning("failed %s: %s (log: %s)", name, msg, _log_path(job))
-                        if isinstance(job, TeamJob):
-                            for cj in waiting.get(job.team, []):
-                                result.failed[_name(cj)] = f"its team {job.team.name} failed"
-                                bar.update()
-                    bar.set_postfix(failed=len(result.failed))
+            schedule.drain(backend, bar)
         aborted = False
     finally:
         backend.close(abort=aborted)  # on Ctrl-C or SIGTERM the workers are stopped, not orphaned

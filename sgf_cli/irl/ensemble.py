@@ -8,6 +8,8 @@ loaded), so a trainer seeds its networks without touching anyone else's stream.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
+from typing import cast
 
 import torch
 from torch import nn
@@ -47,7 +49,7 @@ class EnsembleMLP(nn.Module):
     def member(self, k: int) -> nn.Sequential:
         """Member k as a plain nn.Sequential (for checks and for export)."""
         mods: list[nn.Module] = []
-        for i, layer in enumerate(self.layers):
+        for i, layer in enumerate(cast(Iterable[EnsembleLinear], self.layers)):
             lin = nn.Linear(layer.weight.shape[1], layer.weight.shape[2])
             with torch.no_grad():
                 lin.weight.copy_(layer.weight[k].T)

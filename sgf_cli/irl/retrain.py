@@ -37,6 +37,7 @@ def learned_reward(disc: Discriminator, form: str = "g", actor: GaussianActor | 
         batch = rollout_transitions(rollout)
         with torch.no_grad():
             if form == "soft":
+                assert actor is not None  # checked above: soft needs the policy
                 r = disc.policy_reward(batch, actor.log_prob(batch.obs, batch.action))
             else:
                 r = disc.recovered_reward(batch, form == "shaped")

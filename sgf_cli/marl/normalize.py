@@ -17,6 +17,11 @@ class RunningNorm(nn.Module):
     value; 0 turns clipping off (as for the value normaliser).
     """
 
+    # Buffers: nn.Module's attribute lookup would type them Tensor | Module.
+    mean: torch.Tensor
+    var: torch.Tensor
+    count: torch.Tensor
+
     def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8):
         super().__init__()
         self.clip, self.eps = float(clip), float(eps)

@@ -45,15 +45,20 @@ def augment(demos: Demos, task: Task, group: DihedralGroup, meta: DemoMeta) -> D
     def rep(x: torch.Tensor) -> torch.Tensor:  # scalars per row -> repeated per image
         return x.repeat_interleave(order, dim=0)
 
-    def img(x: torch.Tensor | None, layout: Layout) -> torch.Tensor | None:
-        return None if x is None else _images(x, layout, group).reshape(r * order, *x.shape[1:])
+    def img(x: torch.Tensor, layout: Layout) -> torch.Tensor:
+        return _images(x, layout, group).reshape(r * order, *x.shape[1:])
+
+    def img_or_none(x: torch.Tensor | None, layout: Layout) -> torch.Tensor | None:
+        return None if x is None else img(x, layout)
+
+    assert demos.source is not None  # Demos.__post_init__ fills it in
 
     return Demos(
         meta=meta, episode=rep(demos.episode), step=rep(demos.step),
         state=img(demos.state, lay.state), action=img(demos.action, lay.action), reward=rep(demos.reward),
         next_state=img(demos.next_state, lay.state), terminated=rep(demos.terminated),
         truncated=rep(demos.truncated), g=torch.arange(order, dtype=torch.int8).repeat(r),
-        source=rep(demos.source), obs=img(demos.obs, lay.obs), next_obs=img(demos.next_obs, lay.obs),
+        source=rep(demos.source), obs=img_or_none(demos.obs, lay.obs), next_obs=img_or_none(demos.next_obs, lay.obs),
     )
 
 
@@ -95,7 +100,7 @@ def replay(task: Task, demos: Demos, sources: Demos | None = None) -> ReplayChec
     """Step every row's state with its action and compare with its next state, reward and flags;
     with `sources` (row i's source row, g = 0), also against how the source rows replay."""
     dev, rew, flags = _deviation(task, demos)
-    extra = {}
+    extra: dict[str, float] = {}
     if sources is not None:
         src = _deviation(task, sources)[0]
         extra = {"source_state": _max(src), "excess": _max(dev - src)}

@@ -17,7 +17,7 @@ from sgf_cli.envs.rollout import Policy, RolloutResult
 @torch.no_grad()
 def collect(task: Task, policy: Policy, episodes: int, seed: int, producer: dict[str, Any], *,
             with_obs: bool = False, num_envs: int = 256,
-            progress: Callable[[int], None] | None = None) -> tuple[Demos, RolloutResult]:
+            progress: Callable[[int], object] | None = None) -> tuple[Demos, RolloutResult]:
     """The first episode of each of `episodes` worlds, rows ordered episode after episode.
 
     Worlds are seeded as `envs.rollout` seeds them (chunks of `num_envs`, seed + 7919·chunk),
@@ -33,7 +33,7 @@ def collect(task: Task, policy: Policy, episodes: int, seed: int, producer: dict
         results.append(res)
         start += b
         chunk += 1
-    cols = {k: torch.cat([p[k] for p, _ in parts]) for k in parts[0][0]}
+    cols: dict[str, Any] = {k: torch.cat([p[k] for p, _ in parts]) for k in parts[0][0]}
     cols["episode"] = torch.cat([p["episode"] + s for p, s in parts])
     meta = DemoMeta.for_task(task, producer, episodes=episodes, rows=int(cols["episode"].shape[0]),
                              with_obs=with_obs)
@@ -41,7 +41,8 @@ def collect(task: Task, policy: Policy, episodes: int, seed: int, producer: dict
     return Demos(meta=meta, **cols), result
 
 
-def _chunk(task: Task, policy: Policy, state: Any, with_obs: bool, progress) -> tuple[dict, RolloutResult]:
+def _chunk(task: Task, policy: Policy, state: Any, with_obs: bool,
+           progress: Callable[[int], object] | None) -> tuple[dict[str, torch.Tensor], RolloutResult]:
     b = task.global_state(state).shape[0]
     world = torch.arange(b)
     obs = task.observe(state)

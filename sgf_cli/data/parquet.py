@@ -59,6 +59,7 @@ def to_table(demos: Demos) -> pa.Table:
     """The Arrow table of a Demos, its metadata in the schema, checked against that metadata."""
     meta = demos.meta
     _check_batch(demos)
+    assert demos.g is not None and demos.source is not None  # Demos.__post_init__ fills them in
     cols: dict[str, pa.Array] = {
         "episode": pa.array(demos.episode.numpy().astype(np.int64, copy=False)),
         "step": pa.array(demos.step.numpy().astype(np.int32, copy=False)),
@@ -71,7 +72,7 @@ def to_table(demos: Demos) -> pa.Table:
         "g": pa.array(demos.g.numpy().astype(np.int8, copy=False)),
         "source": pa.array(demos.source.numpy().astype(np.int64, copy=False)),
     }
-    if meta.with_obs:
+    if demos.obs is not None and demos.next_obs is not None:  # as meta.with_obs says (_check_batch)
         cols["obs"], cols["next_obs"] = _tensor_array(demos.obs), _tensor_array(demos.next_obs)
     for name, x in demos.extra.items():
         if name in cols or name in OPTIONAL:
@@ -317,13 +318,14 @@ def _read_prefix(pf: pq.ParquetFile, stop: int, path: str | Path) -> pa.Table:
     against the content checksum (read to the end of the last block touched, then cut)."""
     raw = (pf.metadata.metadata or {}).get(CHECKSUM_KEY)
     check = json.loads(raw) if raw else None  # files written before the checksum have none
-    end = stop
+    end, block = stop, 0
     if check:
         # The file's own block size, whatever this sgf's CHECK_BLOCK is: the digests are of its blocks.
-        block = check.get("block") if isinstance(check, dict) else None
-        if isinstance(block, bool) or not isinstance(block, int) or block < 1:
-            raise SgfError(f"demos: {path} has a malformed content checksum: its block size is {block!r}, "
+        file_block = check.get("block") if isinstance(check, dict) else None
+        if isinstance(file_block, bool) or not isinstance(file_block, int) or file_block < 1:
+            raise SgfError(f"demos: {path} has a malformed content checksum: its block size is {file_block!r}, "
                            f"expected a positive integer")
+        block = file_block
         end = min(pf.metadata.num_rows, -(-stop // block) * block)
     batches, rows = [], 0
     try:
@@ -392,6 +394,7 @@ def _to_demos(table: pa.Table, meta: DemoMeta) -> Demos:
     demos = Demos(meta=meta, **{k: v for k, v in cols.items() if k in known},
                   extra={k: v for k, v in cols.items() if k not in known})
     g = demos.g
+    assert g is not None  # Demos.__post_init__ fills it in
     if len(demos) and (int(g.min()) < 0 or int(g.max()) >= (meta.images if meta.augmented else 1)):
         raise SgfError(f"demos: column g holds {int(g.max())}, outside the file's group {meta.group.get('name')}")
     return demos

@@ -42,7 +42,8 @@ def _require_interactive(backend: str) -> None:
 
 
 class TaskParallelEnv(ParallelEnv):
-    metadata = {"name": "sgf", "render_modes": list(RENDER_MODES), "is_parallelizable": True, "render_fps": 10}
+    metadata: dict[str, Any] = {"name": "sgf", "render_modes": list(RENDER_MODES), "is_parallelizable": True,
+                                "render_fps": 10}
 
     def __init__(self, task: Task, render_mode: str | None = None):
         if render_mode is not None and render_mode not in RENDER_MODES:

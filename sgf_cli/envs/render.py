@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from sgf_cli.envs.base import Task
+from sgf_cli.envs.kinds import SquareArena
 from sgf_cli.envs.pursuit import Pursuit, cell_edges
 from sgf_cli.envs.vicsek import Vicsek
 
@@ -64,10 +65,13 @@ class _PanelArtists:
     def __init__(self, ax: Any, task: Task, fontsize: float):
         from matplotlib.patches import Polygon, Rectangle
 
+        if not isinstance(task, SquareArena):
+            raise TypeError(f"render: {task.name} has no square arena to draw")
         n, h = task.n_agents, float(task.half)
-        self.task, self.ax = task, ax
+        self.half, self.ax = h, ax
         self.torus = isinstance(task, Vicsek)
         self.pursuit = isinstance(task, Pursuit)
+        self.sense = task.sense_radius if isinstance(task, Pursuit) else math.inf
         # On the torus every agent is drawn with its 8 periodic images, clipped by the square: an agent
         # crossing the seam leaves on one side and comes in on the other, as it moves.
         self.images = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], float) * task.arena if \
@@ -87,7 +91,7 @@ class _PanelArtists:
             self.arrow_scale = 0.06 * task.arena
         k = len(self.images) * n
         zeros = np.zeros(k)
-        self.cell = None
+        self.cell: Polygon | None = None
         if self.pursuit:
             self.cell = Polygon(np.zeros((3, 2)), closed=True, fc=EVADER, ec=EVADER, alpha=0.15, lw=1.0, zorder=1)
             ax.add_patch(self.cell)
@@ -118,7 +122,8 @@ class _PanelArtists:
             self.ev_dot.set_offsets(ev[None])
             self.ev_arrow.set_offsets(ev[None])
             self.ev_arrow.set_UVC(ev_vel[:1], ev_vel[1:])
-            self.cell.set_xy(evader_cell(ev, pos, self.task.half, self.task.sense_radius))
+            assert self.cell is not None  # made with the panel, as pursuit's
+            self.cell.set_xy(evader_cell(ev, pos, self.half, self.sense))
         self.title.set_text(panel.title)
 
 

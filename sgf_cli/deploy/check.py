@@ -28,7 +28,7 @@ def check_fleet(view: FleetView, listen: float = 2.0, arm: bool = False, min_rat
     rate = (backend.counts() - c0) / span
     q, age = np.array(qs), np.array(ages)
     fresh = view.watchdog.fresh(clock.now())
-    rows = []
+    rows: list[dict[str, Any]] = []
     for i, r in enumerate(cfg.robots):
         p = view.watchdog.last[i]
         problems = []

@@ -19,6 +19,7 @@ from sgf_cli import __version__
 from sgf_cli.deploy.observe import DEPLOYABLE
 from sgf_cli.deploy.runner import FORMAT, PolicyMismatch, sha256, verify
 from sgf_cli.envs import Task
+from sgf_cli.envs.kinds import PointMass
 
 OPSET = 17  # onnxruntime 1.18+ runs it; the legacy exporter emits it without onnxscript
 
@@ -41,8 +42,8 @@ def to_onnx(actor: torch.nn.Module, obs_dim: int, opset: int = OPSET) -> bytes:
     example = torch.zeros(1, 2, obs_dim)
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # the legacy (TorchScript) exporter announces its deprecation
-        torch.onnx.export(model, (example,), buf, dynamo=False, opset_version=opset, input_names=["obs"],
-                          output_names=["action"],
+        torch.onnx.export(model, (example,), buf,  # type: ignore[arg-type]  # file objects work; torch types paths only
+                          dynamo=False, opset_version=opset, input_names=["obs"], output_names=["action"],
                           dynamic_axes={"obs": {0: "batch", 1: "agents"}, "action": {0: "batch", 1: "agents"}})
     return buf.getvalue()
 
@@ -80,6 +81,8 @@ def export_policy(actor: torch.nn.Module, task: Task, source_sha256: str, meta: 
     onnxruntime before returning it."""
     if task.name not in DEPLOYABLE:
         raise PolicyMismatch(f"task: {task.name} cannot be deployed on a fleet; deployable: {', '.join(DEPLOYABLE)}")
+    if not isinstance(task, PointMass):  # every deployable task is: the fleet drives point masses
+        raise PolicyMismatch(f"task: {task.name} has no point-mass dynamics to deploy")
     if pairs < 1:
         raise PolicyMismatch(f"pairs: need at least one recorded pair, got {pairs}")
     actor = actor.eval()

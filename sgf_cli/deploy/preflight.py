@@ -129,7 +129,8 @@ class FleetView:
         dist = opts.nudge_speed * opts.nudge_time
         s0 = self.sense()
         fence = self.config.half - lim.margin
-        test, out = [], []
+        test: list[int] = []
+        out: list[dict[str, Any]] = []
         for i in robots:
             u = np.array([math.cos(s0.theta[i]), math.sin(s0.theta[i])])
             others = np.delete(s0.q, i, axis=0)

@@ -106,7 +106,7 @@ def is_loopback(url: str) -> bool:
     except ValueError:  # a name: loopback only if every address it resolves to is (127.evil.example is not)
         pass
     try:
-        addrs = {info[4][0] for info in socket.getaddrinfo(host, None)}
+        addrs = {str(info[4][0]) for info in socket.getaddrinfo(host, None)}  # IPv4/IPv6: always a str
     except (OSError, UnicodeError):
         return False
     return bool(addrs) and all(ipaddress.ip_address(a.split("%")[0]).is_loopback for a in addrs)

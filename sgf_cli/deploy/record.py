@@ -20,6 +20,7 @@ from sgf_cli.data import DemoMeta, Demos
 from sgf_cli.deploy.adapter import Frame, PointMassIntegrator, control_points
 from sgf_cli.deploy.fleet_config import FleetConfig
 from sgf_cli.envs import Task
+from sgf_cli.envs.kinds import PointMass
 
 
 class RecordError(ValueError):
@@ -49,7 +50,7 @@ def smooth_at(t: np.ndarray, stamps: np.ndarray, values: np.ndarray, sigma: floa
     return out
 
 
-def sample(task: Task, fleet: FleetConfig, rec: Recording, smooth: float) -> dict[str, np.ndarray]:
+def sample(task: PointMass, fleet: FleetConfig, rec: Recording, smooth: float) -> dict[str, np.ndarray]:
     """Control points in the sim frame on the task's time grid: {'t', 'pos' [K, R, 2], 'yaw', 'cmd' [K, R, 3]}."""
     dt = task.dt
     good = []
@@ -88,6 +89,8 @@ def sample(task: Task, fleet: FleetConfig, rec: Recording, smooth: float) -> dic
 def to_demos(task: Task, fleet: FleetConfig, rec: Recording, producer: dict[str, Any], smooth: float = 0.05,
              source: str = "") -> tuple[Demos, dict[str, Any]]:
     """The recording as demonstrations of `task`, and a summary (clipped fractions, duration)."""
+    if not isinstance(task, PointMass):  # rendezvous and pursuit are: their velocity update is inverted below
+        raise RecordError(f"record: {task.name} has no point-mass dynamics to recover actions from")
     agents, evaders = fleet.agents, fleet.evaders
     n_ev = task.n_uncontrolled
     if len(agents) != task.n_agents or len(evaders) != n_ev:
@@ -113,8 +116,8 @@ def to_demos(task: Task, fleet: FleetConfig, rec: Recording, producer: dict[str,
     ep, st = 0, 0
     with torch.no_grad():
         state = task.state_from_vector(torch.tensor(s, dtype=torch.float32))
-        _, reward, term, _ = task.step(state, torch.tensor(action, dtype=torch.float32))
-    term = term.numpy().copy()
+        _, reward, terminated, _ = task.step(state, torch.tensor(action, dtype=torch.float32))
+    term = terminated.numpy().copy()
     trunc = np.zeros(rows, dtype=bool)
     for k in range(rows):
         episode[k], step[k] = ep, st

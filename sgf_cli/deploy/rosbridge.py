@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -37,7 +38,7 @@ class RosbridgeFleet(Fleet):
         self._age = np.full(n, np.nan)
         self._estop = False
         self._lost = False
-        self.ros = None
+        self.ros: Any = None  # a roslibpy.Ros once connect() made one (roslibpy has no types)
         self._cmd: dict[int, object] = {}
 
     # -- connection -------------------------------------------------------------------------
@@ -157,7 +158,7 @@ class RosbridgeFleet(Fleet):
 
     def _terminate(self) -> None:
         with contextlib.suppress(Exception):
-            self.ros.factory.manager.terminate()  # type: ignore[union-attr]
+            self.ros.factory.manager.terminate()
 
     def counts(self) -> np.ndarray:
         with self._lock:

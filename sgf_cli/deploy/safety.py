@@ -29,7 +29,7 @@ def geofence(q: np.ndarray, v: np.ndarray, fence: float, brake_time: float) -> n
     return np.clip(v, lo, hi)
 
 
-def separation(p: np.ndarray, v: np.ndarray, controlled: np.ndarray, v_other: np.ndarray, d_min: float,
+def separation(p: np.ndarray, v: np.ndarray, controlled: np.ndarray, v_other: np.ndarray, d_min: float | np.ndarray,
                brake_time: float, passes: int = 3) -> np.ndarray:
     """Keep every pair at least d_min apart. A controlled robot i may approach j along n_ij at
     (d - d_min)/(2T) when j is controlled too (each takes half), and at (d - d_min)/T + v_j.n_ij when j
@@ -98,7 +98,7 @@ class Watchdog:
             return False
         if pose.stamp == self._rejected_stamp[i]:
             return False
-        why = self._implausible(last, pose, bool(self.commanded[i]))
+        why = self._implausible(last, pose, self.commanded is None or bool(self.commanded[i]))
         if why:
             self.rejected[i] += 1
             self._rejected_stamp[i] = pose.stamp
@@ -137,7 +137,7 @@ class Watchdog:
     def fresh(self, now: float) -> np.ndarray:
         return now - self.advanced <= self.timeout
 
-    def stale_reason(self, i: int, now: float) -> str:
+    def stale_reason(self, i: int | np.integer, now: float) -> str:
         if self.last[i] is None:
             return self.reason[i] or "no pose received"
         age = now - self.advanced[i]

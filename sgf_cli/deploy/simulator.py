@@ -240,7 +240,7 @@ class FleetSim:
         yaw = wrap(self.yaw + self.rng.normal(0.0, p.noise_yaw, n))
         out: list[Pose | None] = []
         for i in range(n):
-            pose: Pose | None = Pose(float(xy[i, 0]), float(xy[i, 1]), float(yaw[i]), t)
+            pose = Pose(float(xy[i, 0]), float(xy[i, 1]), float(yaw[i]), t)
             active = {f.kind for f in self.faults if f.robot == self.names[i] and f.active(self.fault_time(t))}
             if "freeze" in active:
                 pose = self._frozen.setdefault(i, pose)
@@ -252,9 +252,7 @@ class FleetSim:
                 pose = Pose(pose.x, pose.y, float(wrap(pose.yaw + math.pi)), pose.stamp)
             if "jump" in active:
                 pose = Pose(pose.x + 0.5, pose.y, pose.yaw, pose.stamp)
-            if "drop" in active:
-                pose = None
-            out.append(pose)
+            out.append(None if "drop" in active else pose)
         return out
 
     def ground_truth(self) -> dict:

@@ -117,8 +117,8 @@ def main_figure(runs: Sequence[Mapping[str, Any]], paper: Sequence[PaperValue]):
                 es = [0.0 if math.isnan(s.std) else s.std for _, s in pts]
                 line = ax.errorbar(xs, ys, yerr=es, color=color, ls=ls, marker=mk, capsize=3, label=method_label(a, v))
                 legend.setdefault(method_label(a, v), line)
-                ref = [(d, paper_value(paper, t, n, d, a, v)) for d in xs]
-                ref = [(d, p.mean) for d, p in ref if p is not None and p.demos is not None]
+                published = [(d, paper_value(paper, t, n, d, a, v)) for d in xs]
+                ref = [(d, p.mean) for d, p in published if p is not None and p.demos is not None]
                 if ref:
                     ax.scatter(*zip(*ref, strict=True), facecolors="none", edgecolors=color, marker=mk, s=60)
         if experts.get((t, n)):

@@ -63,6 +63,7 @@ def demo_tracks(task: Task, demos: Demos, episode: int) -> dict[int, Track]:
     original file): its states in step order, then the last row's next state."""
     out: dict[int, Track] = {}
     rows = demos.episode == int(episode)
+    assert demos.g is not None  # Demos.__post_init__ fills it in
     for g in sorted(set(demos.g[rows].tolist())):
         idx = torch.nonzero(rows & (demos.g == g)).flatten()
         idx = idx[torch.argsort(demos.step[idx].long(), stable=True)]
@@ -140,8 +141,10 @@ def write_video(path: str | Path, images: Iterable[np.ndarray], fps: float, fmt:
     count = 0
     if fmt == "gif":
         import imageio.v3 as iio
+        from imageio.plugins.pillow import PillowPlugin
 
         with iio.imopen(path, "w", extension=".gif", plugin="pillow") as f:
+            assert isinstance(f, PillowPlugin)  # imopen is typed as any plugin: this one's write takes Pillow's options
             for im in images:
                 # quantised as it arrives (bits=8): Pillow keeps every frame until it writes the file
                 f.write(im, duration=round(1000 / fps), loop=0, bits=8)

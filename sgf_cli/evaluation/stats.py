@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -43,8 +44,9 @@ def iqm_ci(values: Sequence[float], level: float = 0.95, seed: int = 0) -> tuple
         return float(x[0]), float(x[0])
     from scipy import stats
 
-    res = stats.bootstrap((x,), lambda s, axis=-1: stats.trim_mean(s, 0.25, axis=axis), confidence_level=level,
-                          n_resamples=RESAMPLES, method="percentile", rng=np.random.default_rng(seed))
+    res = stats.bootstrap(  # type: ignore[call-overload]  # scipy-stubs: a scalar-or-array statistic fits neither
+        (x,), lambda s, axis=-1: stats.trim_mean(s, 0.25, axis=axis), confidence_level=level,
+        n_resamples=RESAMPLES, method="percentile", rng=np.random.default_rng(seed))
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
@@ -55,11 +57,11 @@ def rank_p(method: Sequence[float], baseline: Sequence[float], higher_is_better:
         return math.nan
     from scipy import stats
 
-    alt = "greater" if higher_is_better else "less"
+    alt: Literal["greater", "less"] = "greater" if higher_is_better else "less"
     # The permutation distribution (exact while the arrangements number at most RESAMPLES * 5): scipy's
     # "auto" falls back to the normal approximation on ties, which halved p for 5 ones against 5 zeros.
-    method = stats.PermutationMethod(n_resamples=RESAMPLES * 5, rng=np.random.default_rng(0))
-    return float(stats.mannwhitneyu(a, b, alternative=alt, method=method).pvalue)
+    perm = stats.PermutationMethod(n_resamples=RESAMPLES * 5, rng=np.random.default_rng(0))
+    return float(stats.mannwhitneyu(a, b, alternative=alt, method=perm).pvalue)
 
 
 def mean_diff_ci(method: Sequence[float], baseline: Sequence[float], level: float = 0.95,

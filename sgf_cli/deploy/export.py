@@ -81,8 +81,6 @@ def export_policy(actor: torch.nn.Module, task: Task, source_sha256: str, meta: 
     onnxruntime before returning it."""
     if task.name not in DEPLOYABLE:
         raise PolicyMismatch(f"task: {task.name} cannot be deployed on a fleet; deployable: {', '.join(DEPLOYABLE)}")
-    if not isinstance(task, PointMass):  # every deployable task is: the fleet drives point masses
-        raise PolicyMismatch(f"task: {task.name} has no point-mass dynamics to deploy")
     if pairs < 1:
         raise PolicyMismatch(f"pairs: need at least one recorded pair, got {pairs}")
     actor = actor.eval()
@@ -94,6 +92,8 @@ def export_policy(actor: torch.nn.Module, task: Task, source_sha256: str, meta: 
     if action.shape != (pairs, task.n_agents, task.act_dim):
         raise PolicyMismatch(f"policy: the actor returns {tuple(action.shape)} for observations {tuple(obs.shape)}; "
                              f"expected {(pairs, task.n_agents, task.act_dim)}")
+    if not isinstance(task, PointMass):  # every deployable task is: the fleet drives point masses
+        raise PolicyMismatch(f"task: {task.name} has no point-mass dynamics to deploy")
     evaders = task.n_uncontrolled
     spec = {
         "format": FORMAT,

@@ -17,7 +17,7 @@ import typing
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import yaml
 
@@ -80,7 +80,7 @@ def _field(default: Any, meta: dict[str, Any], absent: Any) -> Any:
     return field(default=default, metadata=meta)
 
 
-def restate(base: type, name: str, default: Any, absent: Any = dataclasses.MISSING) -> Any:
+def restate(base: type[Section], name: str, default: Any, absent: Any = dataclasses.MISSING) -> Any:
     """A key of `base` with this section's own default (and hash_absent); its help and range stay the base's."""
     meta = base.__dataclass_fields__[name].metadata
     return _field(default, {"help": meta["help"], "range": meta["range"]}, absent)
@@ -95,9 +95,12 @@ def help_of(key: str) -> str:
 class Section:
     """A params section: every field is a key declared with `param`, checked against its range when made."""
 
+    if TYPE_CHECKING:  # every section is a dataclass: what dataclasses.fields reads (no annotation at run time)
+        __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
+
     def __post_init__(self) -> None:
         name = SECTION_OF.get(type(self), type(self).__name__)
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+        for f in dataclasses.fields(self):
             if f.metadata.get("range") is not None:
                 f.metadata["range"].check(f"{name}.{f.name}", getattr(self, f.name))
 
@@ -454,9 +457,9 @@ class SweepConfig(Section):
                          at_least=1)
 
 
-T = TypeVar("T")
+T = TypeVar("T", bound=Section)
 
-SECTIONS: dict[str, type] = {
+SECTIONS: dict[str, type[Section]] = {
     "task": TaskConfig,
     "train_expert": TrainExpertConfig,
     "collect": CollectConfig,
@@ -520,8 +523,8 @@ def parse_sets(sets: Sequence[str] | None) -> dict[str, dict[str, Any]]:
 
 def build(cls: type[T], section: str, *layers: dict[str, Any] | None) -> T:
     """Merge the layers (lowest first) over the defaults of `cls`, checking every key and type."""
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    hints = _hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = _hints(cls)  # type: ignore[arg-type]  # mypy takes a class for unhashable (python/mypy#11470)
     values: dict[str, Any] = {}
     for layer in layers:
         for key, value in (layer or {}).items():
@@ -627,8 +630,8 @@ def _coerce(key: str, hint: Any, value: Any) -> Any:
     if hint is list or origin is list:
         if not isinstance(value, list):
             raise SgfError(f"{key}: expected a list, got {value!r}")
-        args = typing.get_args(hint)
-        return [_coerce(f"{key}[{i}]", args[0], v) for i, v in enumerate(value)] if args else list(value)
+        item = typing.get_args(hint)
+        return [_coerce(f"{key}[{i}]", item[0], v) for i, v in enumerate(value)] if item else list(value)
     return value
 
 

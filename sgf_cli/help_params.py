@@ -12,10 +12,15 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 from typer.core import TyperCommand, TyperGroup
+
+if TYPE_CHECKING:  # the class _ShowsParams is mixed into: typer's own copy of click's Command
+    from typer._click.core import Command as _MixedInto
+else:
+    _MixedInto = object
 
 KEY_IN_HELP = re.compile(r"\((?P<section>[a-z_]+)\.(?P<key>[a-z_][a-z0-9_]*)(?=[);])[^()]*\)")
 _ARGS = "_sgf_help_args"  # the Context attribute holding the command's own arguments, for --params / --set
@@ -73,7 +78,8 @@ def current_values(sections: set[str], params: Path | None,
     so a bad key in one leaves the others "now"."""
     from sgf_cli.config import SECTIONS, Params, params_path, read_params
 
-    now, note = {}, None
+    now: dict[str, tuple[Any, str]] = {}
+    note: str | None = None
     try:
         data, label = read_params(params_path(params)), "now"
     except Exception as e:  # noqa: BLE001 -- help must render whatever the file holds
@@ -88,33 +94,33 @@ def current_values(sections: set[str], params: Path | None,
     return now, note
 
 
-class _ShowsParams:
+class _ShowsParams(_MixedInto):
     """Mixed into typer's command and group: render help with every backed flag's current value."""
 
     def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
         setattr(ctx, _ARGS, list(args))
-        return super().parse_args(ctx, args)  # type: ignore[misc]
+        return super().parse_args(ctx, args)
 
     def format_help(self, ctx: Any, formatter: Any) -> None:
         try:
-            backed = backed_options(self)  # type: ignore[arg-type]
+            backed = backed_options(self)
         except Exception:  # noqa: BLE001
             backed = []
         if not backed:
-            return super().format_help(ctx, formatter)  # type: ignore[misc]
+            return super().format_help(ctx, formatter)
         saved = [(opt, opt.help) for opt, *_ in backed]
-        saved_epilog = self.epilog  # type: ignore[attr-defined]
+        saved_epilog = self.epilog
         try:
             self._annotate(ctx, backed)
         except Exception:  # noqa: BLE001 -- then the plain help
             for opt, text in saved:
                 opt.help = text
         try:
-            return super().format_help(ctx, formatter)  # type: ignore[misc]
+            return super().format_help(ctx, formatter)
         finally:  # the command object outlives this help (in-process callers, tests)
             for opt, text in saved:
                 opt.help = text
-            self.epilog = saved_epilog  # type: ignore[attr-defined]
+            self.epilog = saved_epilog
 
     def _annotate(self, ctx: Any, backed: list[tuple[Any, str, str, int]]) -> None:
         now, note = current_values({s for _, s, *_ in backed}, *_given(self, ctx))
@@ -126,7 +132,7 @@ class _ShowsParams:
         if note:
             line = escape(f"The params could not be read ({note}); flags marked [default: ...] show the built-in "
                           "defaults instead.")
-            self.epilog = f"{self.epilog}\n\n{line}" if self.epilog else line  # type: ignore[attr-defined]
+            self.epilog = f"{self.epilog}\n\n{line}" if self.epilog else line
 
 
 def _escaper(command: Any):

@@ -178,6 +178,8 @@ def run_train(tasks: Sequence[str], agents: Sequence[int], params: Params, round
     cfg = params.section(TrainConfig)
     s = settings(cfg)
     mappo, adv = s.mappo, s.adv
+    if adv is None:
+        raise SgfError(f"train.algo: bench train times adversarial rounds, and {cfg.algo} has none")
     aug = params.section(AugmentConfig)
     try:
         group = parse_group(aug.group) if cfg.sgda else None

@@ -278,6 +278,7 @@ def test_cli_bench_train_prints_the_table_and_writes_csv(monkeypatch, capsys, tm
     (["--rounds", "0"], "rounds"),
     (["--warmup", "-1"], "warmup"),
     (["--set", "train.num_envs=0"], "train.num_envs"),
+    (["--set", "train.algo=bc", "--set", "train.sad=false"], "train.algo"),  # was an AttributeError
 ])
 def test_bench_train_bad_arguments_name_the_parameter(monkeypatch, capsys, tmp_path, args, what):
     monkeypatch.chdir(tmp_path)

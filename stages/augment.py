@@ -61,11 +61,13 @@ def _run(cfg: AugmentConfig, src: Path, out: Path, expect: TaskConfig | None) ->
                 checked.append(part.rows(mine))
                 sources.append(part.rows(mine - mine % group.order))  # each source row leads its images
         check = replay(task, concat(checked), concat(sources)) if checked else None
-        if check is not None and meta.producer.get("stage") == "collect" and check.source_state > EXACT_TOLERANCE:
+        # With the source rows given, replay measures source_state and excess: neither is None here.
+        if (check is not None and check.source_state is not None and meta.producer.get("stage") == "collect"
+                and check.source_state > EXACT_TOLERANCE):
             raise SgfError(f"augment: the demos' own rows deviate by {check.source_state:.3g} from the simulator "
                            f"they were collected in (~1e-6 expected): the file is corrupt or not of this task; "
                            "no file written")
-        if check is not None and exact and check.excess > EXACT_TOLERANCE:
+        if check is not None and check.excess is not None and exact and check.excess > EXACT_TOLERANCE:
             raise SgfError(f"augment: replayed images deviate by {check.excess:.3g} more than their source rows "
                            f"(exact {group.name} should give ~1e-6); no file written")
     seconds = time.perf_counter() - t0

@@ -16,7 +16,7 @@ import math
 import signal
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 import yaml
@@ -34,6 +34,9 @@ from sgf_cli.deploy.simulator import Fault, FleetSim, SimParams, parse_fault
 from sgf_cli.errors import SafetyStop, SgfError
 from sgf_cli.logs import progress
 from stages.io import atomic_dir, claim, write_json, write_metrics
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 BUILTIN = ("scripted", "random")
 logger = logging.getLogger(__name__)
@@ -264,13 +267,14 @@ class StatusLine:
     run of the duration, tick rate, robots driving, spread. Gone when the run ends."""
 
     def __init__(self, duration: float) -> None:
-        self.duration, self.bar = duration, None
+        self.duration = duration
+        self.bar: tqdm | None = None
 
     def __call__(self, s: dict[str, Any]) -> None:
+        total = max(1, math.ceil(self.duration))
         if self.bar is None:
-            self.bar = progress(total=max(1, math.ceil(self.duration)), unit="s", leave=False,
-                                bar_format="deploy {n}/{total} s |{bar}| {desc}")
-        self.bar.n = min(int(s["t"]), self.bar.total)
+            self.bar = progress(total=total, unit="s", leave=False, bar_format="deploy {n}/{total} s |{bar}| {desc}")
+        self.bar.n = min(int(s["t"]), total)
         self.bar.set_description_str(f"{s['rate_hz']:.1f} Hz, {s['robots_ok']}/{s['robots']} robots ok, spread "
                                      f"{s['spread_m']:.2f} m")  # and redraws the line
 

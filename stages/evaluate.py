@@ -145,9 +145,9 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
         **{f"learned_reward_{k}": v for k, v in levels.items()},
     }
     if task.termination:  # e.g. capture_rate: the share of episodes that ended so
-        k = task.termination
-        metrics.update({f"{k}_rate": learned["terminated_rate"], f"expert_{k}_rate": expert["terminated_rate"],
-                        f"random_{k}_rate": rand["terminated_rate"]})
+        term = task.termination
+        metrics.update({f"{term}_rate": learned["terminated_rate"], f"expert_{term}_rate": expert["terminated_rate"],
+                        f"random_{term}_rate": rand["terminated_rate"]})
 
     # The paper's reward landscape: one agent's learned reward over its actions, at a held-out expert state.
     row = int(min(len(ex_demos) - 1, 10))  # early in an episode, while the agents are still apart

@@ -31,6 +31,7 @@ def run(task_cfg: TaskConfig, cfg: DeployConfig, duration: float, out: str | Pat
 
 def _run(task_cfg: TaskConfig, cfg: DeployConfig, duration: float, out: Path, smooth: float) -> dict:
     from sgf_cli.deploy.record import RecordError, Recording, to_demos
+    from sgf_cli.deploy.rosbridge import RosbridgeFleet
 
     if not duration > 0:
         raise SgfError(f"record: --duration must be positive, got {duration}")
@@ -41,6 +42,7 @@ def _run(task_cfg: TaskConfig, cfg: DeployConfig, duration: float, out: Path, sm
         raise SgfError(f"record: {task.name} cannot be recorded on a fleet (rendezvous and pursuit can)")
     fleet = fleet_for(cfg.config, cfg.robots, {"name": task.name, "n_agents": task.n_agents}, cfg.rate)
     backend = make_backend(cfg, fleet, None, (), listen_commands=True, keep_history=True)
+    assert isinstance(backend, RosbridgeFleet)  # only rosbridge listens: make_backend refuses the sim
     previous = signal.signal(signal.SIGTERM, raise_terminated)
     stopped_early = ""
     try:

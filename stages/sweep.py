@@ -322,8 +322,9 @@ def run(params: Params, cfg: SweepConfig, match: Callable[[str], bool] | None = 
         logger.debug("skipping %s: complete", _name(j))
     cores = os.cpu_count() or 1
     if dry_run:
-        for j in [*tjobs, *todo]:
-            typer.echo(f"would run {_name(j)}")
+        pending: list[TeamJob | CellJob] = [*tjobs, *todo]
+        for job in pending:
+            typer.echo(f"would run {_name(job)}")
         typer.echo(f"{len(tjobs)} teams and {len(todo)} cells to run, {len(done)} complete")
         return result
     for j in done:  # complete before cells wrote scores.json, which the DVC stages declare: give them theirs

@@ -140,6 +140,7 @@ def _clone(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, force: b
     gen = torch.Generator().manual_seed(cfg.seed)
     actor = GaussianActor(task.obs_dim, task.act_dim, s.mappo.hidden, s.mappo.log_std_init, gen)
     t0 = time.perf_counter()
+    assert s.bc is not None  # settings() makes it for bc
     fit = behaviour_clone(actor, expert.obs, expert.action, s.bc, gen)
     identity = _identity(task, cfg)
     summary = {**identity, "rounds": 0, "rounds_used": 0, "stopped_by": "budget", "seconds": time.perf_counter() - t0,

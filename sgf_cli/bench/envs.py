@@ -138,7 +138,7 @@ def env_speed(task: str, n_agents: int, batch: int, seconds: float, seed: int = 
 
 
 def bench_envs(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int], seconds: float,
-               seed: int = 0, progress: Callable[[EnvSpeed], None] | None = None,
+               seed: int = 0, progress: Callable[[EnvSpeed], object] | None = None,
                clock: str = "wall") -> list[EnvSpeed]:
     """The table: every task x N x B."""
     rows = []

@@ -22,9 +22,11 @@ quickstart: $(STAMP)
 test: lint
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n auto --dist loadfile
 
+# mypy reads its packages and settings from pyproject.toml's [tool.mypy].
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
+	$(BIN)/mypy
 
 # params.yaml's comments from the keys' help (sgf_cli/config.py), after a key or its help changed.
 params: $(STAMP)
@@ -34,4 +36,4 @@ bench: $(STAMP)
 	$(BIN)/sgf bench envs
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

@@ -13,35 +13,36 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import torch
 
 from sgf_cli.symmetry import DihedralGroup, Feature, Layout, Layouts, dihedral
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 
 class TaskParamError(ValueError):
     """A task parameter is out of range; the message starts with the parameter's name."""
 
 
-S = TypeVar("S")
+S = TypeVar("S", bound="DataclassInstance")  # a task's state: a dataclass of [B, ...] tensors
 
 
 def replace_where(mask: torch.Tensor, old: S, new: S) -> S:
     """A state whose worlds under `mask` [B] come from `new` (a state of mask.sum() worlds)."""
     changes = {}
-    for f in dataclasses.fields(old):  # type: ignore[arg-type]
+    for f in dataclasses.fields(old):
         x = getattr(old, f.name).clone()
         x[mask] = getattr(new, f.name)
         changes[f.name] = x
-    return dataclasses.replace(old, **changes)  # type: ignore[type-var]
+    return dataclasses.replace(old, **changes)
 
 
 def select(state: S, index: torch.Tensor | slice | int) -> S:
     """The worlds of a state picked by `index` along the batch axis."""
-    return dataclasses.replace(  # type: ignore[type-var]
-        state, **{f.name: getattr(state, f.name)[index] for f in dataclasses.fields(state)}  # type: ignore[arg-type]
-    )
+    return dataclasses.replace(state, **{f.name: getattr(state, f.name)[index] for f in dataclasses.fields(state)})
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,7 @@ class RosbridgeFleet(Fleet):
         self._estop = False
         self._lost = False
         self.ros: Any = None  # a roslibpy.Ros once connect() made one (roslibpy has no types)
-        self._cmd: dict[int, object] = {}
+        self._cmd: dict[int, Any] = {}  # roslibpy.Topic by robot
 
     # -- connection -------------------------------------------------------------------------
     def connect(self, timeout: float) -> None:
@@ -103,7 +103,7 @@ class RosbridgeFleet(Fleet):
 
     def publish(self, commands: np.ndarray) -> None:
         for i, topic in self._cmd.items():
-            topic.publish(twist_msg(*commands[i]))  # type: ignore[attr-defined]
+            topic.publish(twist_msg(*commands[i]))
 
     def connected(self) -> bool:
         return self.ros is not None and not self._lost and bool(self.ros.is_connected)

@@ -121,7 +121,7 @@ def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int]) -> dic
     g: dict[tuple, list[float]] = {}
     for m in runs:
         v = m.get("normalized_score")
-        if (int(m.get("demos", -1)) == confirm.get(m.get("task"))  # type: ignore[arg-type]
+        if (int(m.get("demos", -1)) == confirm.get(m.get("task", ""))
                 and isinstance(v, (int, float)) and math.isfinite(v)):
             g.setdefault((m["task"], m["n_agents"], int(m["demos"]), m["algo"], m["variant"]), []).append(float(v))
     pairs = [((a, mv), (a, bv)) for a in ALGOS for mv, bv, _ in CLAIMS]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -37,8 +38,8 @@ class RosbridgeFleet(Fleet):
         self._age = np.full(n, np.nan)
         self._estop = False
         self._lost = False
-        self.ros = None
-        self._cmd: dict[int, object] = {}
+        self.ros: Any = None  # a roslibpy.Ros once connect() made one (roslibpy has no types)
+        self._cmd: dict[int, Any] = {}  # roslibpy.Topic by robot
 
     # -- connection -------------------------------------------------------------------------
     def connect(self, timeout: float) -> None:
@@ -102,7 +103,7 @@ class RosbridgeFleet(Fleet):
 
     def publish(self, commands: np.ndarray) -> None:
         for i, topic in self._cmd.items():
-            topic.publish(twist_msg(*commands[i]))  # type: ignore[attr-defined]
+            topic.publish(twist_msg(*commands[i]))
 
     def connected(self) -> bool:
         return self.ros is not None and not self._lost and bool(self.ros.is_connected)
@@ -157,7 +158,7 @@ class RosbridgeFleet(Fleet):
 
     def _terminate(self) -> None:
         with contextlib.suppress(Exception):
-            self.ros.factory.manager.terminate()  # type: ignore[union-attr]
+            self.ros.factory.manager.terminate()
 
     def counts(self) -> np.ndarray:
         with self._lock:

@@ -25,7 +25,7 @@ from sgf_cli.config import DeployConfig, TaskConfig
 from sgf_cli.deploy import observe as obs_fn
 from sgf_cli.deploy.fleet import Fleet, FleetError
 from sgf_cli.deploy.fleet_config import FleetConfig, FleetConfigError, from_dict
-from sgf_cli.deploy.loop import Controller, Terminated, random_policy, scripted
+from sgf_cli.deploy.loop import Controller, Terminated, random_policy, scripted, task_law
 from sgf_cli.deploy.metrics import run_metrics
 from sgf_cli.deploy.preflight import DeployAbort, DeployOptions, FleetView
 from sgf_cli.deploy.protocol import is_loopback
@@ -120,7 +120,10 @@ def policy_for(policy: str, task_cfg: TaskConfig | None, seed: int) -> tuple[Any
             obs_fn.check_task(params)
         except obs_fn.TaskSpecError as e:
             raise SgfError(f"deploy: {e}") from None
-        decide = scripted(params) if policy == "scripted" else random_policy(params, seed)
+        if policy == "random":
+            decide = random_policy(params, seed)
+        else:
+            decide = scripted(params) if task.name in obs_fn.LAWS else task_law(task, seed)
         return decide, params, {"policy": policy, "algo": None, "variant": None}
     onnx, spec = read_export(policy)
     try:

@@ -16,6 +16,7 @@ from sgf_cli.config import DeployConfig, TaskConfig, make_task
 from sgf_cli.data import write_demos
 from sgf_cli.deploy.fleet import FleetError
 from sgf_cli.deploy.loop import Terminated
+from sgf_cli.deploy.observe import DEPLOYABLE
 from sgf_cli.errors import SgfError
 from sgf_cli.logs import progress
 from stages.deploy import fleet_for, make_backend, raise_terminated
@@ -37,8 +38,8 @@ def _run(task_cfg: TaskConfig, cfg: DeployConfig, duration: float, out: Path, sm
     if smooth < 0:
         raise SgfError(f"record: --smooth must not be negative, got {smooth}")
     task = make_task(task_cfg)
-    if task.name not in ("rendezvous", "pursuit"):
-        raise SgfError(f"record: {task.name} cannot be recorded on a fleet (rendezvous and pursuit can)")
+    if task.name not in DEPLOYABLE:
+        raise SgfError(f"record: {task.name} cannot be recorded on a fleet ({', '.join(DEPLOYABLE)} can)")
     fleet = fleet_for(cfg.config, cfg.robots, {"name": task.name, "n_agents": task.n_agents}, cfg.rate)
     backend = make_backend(cfg, fleet, None, (), listen_commands=True, keep_history=True)
     previous = signal.signal(signal.SIGTERM, raise_terminated)

@@ -198,9 +198,10 @@ def test_watchdog_freeze_nan_jump_and_flip():
 # -- observe, scripted laws, the metric -------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["rendezvous", "pursuit"])
+@pytest.mark.parametrize("name", obs_fn.DEPLOYABLE)
 @pytest.mark.parametrize("n", [2, 4, 7])
 def test_numpy_observe_and_scripted_match_the_task(name, n):
+    """Every task a fleet runs: its twin's observation is the task's, and so is its law where it has a numpy twin."""
     task = get_task(name, n_agents=n)
     gen = torch.Generator().manual_seed(n)
     state = task.reset(gen, 32)
@@ -210,7 +211,18 @@ def test_numpy_observe_and_scripted_match_the_task(name, n):
     spec = {"name": name, **task.params()}
     assert obs_fn.obs_dim(spec) == task.obs_dim and obs_fn.state_dim(spec) == task.state_dim
     assert np.abs(obs_fn.observe(spec, vec) - task.observe(state).numpy()).max() < 1e-5
-    assert np.abs(obs_fn.scripted_action(spec, vec) - task.scripted_action(state).numpy()).max() < 1e-5
+    if name in obs_fn.LAWS:
+        assert np.abs(obs_fn.scripted_action(spec, vec) - task.scripted_action(state).numpy()).max() < 1e-5
+
+
+def test_the_torch_law_of_a_task_without_a_numpy_twin_acts_as_the_twin_would():
+    """deploy --policy scripted runs a task's own law where deploy/observe.py has no numpy twin of it."""
+    from sgf_cli.deploy.loop import scripted, task_law
+
+    task = get_task("rendezvous", n_agents=4)
+    state = task.reset(torch.Generator().manual_seed(0), 1)
+    vec, spec = task.global_state(state)[0].double().numpy(), {"name": "rendezvous", **task.params()}
+    np.testing.assert_allclose(task_law(task)(vec, None), scripted(spec)(vec, None), atol=1e-6)
 
 
 def test_vicsek_is_refused():
@@ -221,9 +233,9 @@ def test_vicsek_is_refused():
 def test_cumulative_distance_closed_form():
     pos = np.zeros((10, 3, 2))
     pos[:, 1, 0], pos[:, 2, 1] = 3.0, 4.0  # pairwise 3, 4, 5
-    assert math.isclose(cumulative_distance("rendezvous", pos, 0.1), 12.0)
+    assert math.isclose(cumulative_distance(pos, 0.1), 12.0)
     ev = np.zeros((10, 2))
-    assert math.isclose(cumulative_distance("pursuit", pos, np.full(10, 0.1), ev), 7.0)
+    assert math.isclose(cumulative_distance(pos, np.full(10, 0.1), ev), 7.0)
 
 
 # -- messages and the fleet config ----------------------------------------------------------------

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from sgf_cli import __version__
-from sgf_cli.deploy.observe import DEPLOYABLE
+from sgf_cli.deploy.observe import TaskSpecError, check_task
 from sgf_cli.deploy.runner import FORMAT, PolicyMismatch, sha256, verify
 from sgf_cli.envs import Task
 
@@ -78,8 +78,10 @@ def export_policy(actor: torch.nn.Module, task: Task, source_sha256: str, meta: 
                   pairs: int = 8, seed: int = 0, atol: float = 1e-4, opset: int = OPSET) -> tuple[bytes, dict]:
     """(policy.onnx bytes, policy.json dict). Refuses tasks no fleet can run, and checks the result with
     onnxruntime before returning it."""
-    if task.name not in DEPLOYABLE:
-        raise PolicyMismatch(f"task: {task.name} cannot be deployed on a fleet; deployable: {', '.join(DEPLOYABLE)}")
+    try:
+        check_task({"name": task.name, **task.params()})
+    except TaskSpecError as e:
+        raise PolicyMismatch(str(e)) from None
     if pairs < 1:
         raise PolicyMismatch(f"pairs: need at least one recorded pair, got {pairs}")
     actor = actor.eval()

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -23,6 +23,9 @@ from sgf_cli.deploy.metrics import spread
 from sgf_cli.deploy.preflight import DeployAbort, DeployOptions, FleetView, Sensed
 from sgf_cli.deploy.runlog import RunLog, RunResult
 from sgf_cli.deploy.safety import clamp_speed, clamp_twist, geofence, separation
+
+if TYPE_CHECKING:
+    from sgf_cli.envs import Task
 
 # (state vector [state_dim], observations [N, obs_dim]) -> actions [N, act_dim]
 Decide = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -200,7 +203,21 @@ class Controller(FleetView):
 
 
 def scripted(task: dict[str, Any]) -> Decide:
+    """The task's scripted law in numpy (deploy/observe.py's LAWS)."""
     return lambda vec, obs: obs_fn.scripted_action(task, vec[None])[0]
+
+
+def task_law(task: Task, seed: int = 0) -> Decide:
+    """The task's own scripted law (torch), for a task whose law has no numpy twin."""
+    import torch
+
+    gen = torch.Generator().manual_seed(seed)
+
+    def decide(vec: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        state = task.state_from_vector(torch.as_tensor(vec, dtype=torch.float32)[None])
+        return task.scripted_action(state, gen)[0].double().numpy()
+
+    return decide
 
 
 def random_policy(task: dict[str, Any], seed: int = 0) -> Decide:

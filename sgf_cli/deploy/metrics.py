@@ -1,7 +1,8 @@
 """A deploy run's metrics; the paper's real-robot metric is computed the same way in simulation and on robots
 (lower is better).
 
-Rendezvous: sum_t sum_{i<j} |p_i - p_j| dt. Pursuit: sum_t sum_k |p_k - p_prey| dt.
+Rendezvous: sum_t sum_{i<j} |p_i - p_j| dt. Pursuit: sum_t sum_k |p_k - p_prey| dt. Whether there is a prey
+decides, not the task's name.
 """
 
 from __future__ import annotations
@@ -15,14 +16,11 @@ if TYPE_CHECKING:
     from sgf_cli.deploy.runlog import RunResult
 
 
-def cumulative_distance(task: str, pos: np.ndarray, dt: float | np.ndarray, evader_pos: np.ndarray | None = None
-                        ) -> float:
-    """pos [T, N, 2] of the agents (pursuers); evader_pos [T, 2] for pursuit; dt a step or [T] steps."""
+def cumulative_distance(pos: np.ndarray, dt: float | np.ndarray, evader_pos: np.ndarray | None = None) -> float:
+    """pos [T, N, 2] of the agents (pursuers); evader_pos [T, 2] of the prey, if any; dt a step or [T] steps."""
     pos = np.asarray(pos, dtype=float)
     dt = np.broadcast_to(np.asarray(dt, dtype=float), pos.shape[:1])
-    if task == "pursuit":
-        if evader_pos is None:
-            raise ValueError("pursuit: the cumulative distance needs the prey's positions")
+    if evader_pos is not None:
         per_t = np.linalg.norm(pos - np.asarray(evader_pos, dtype=float)[:, None, :], axis=-1).sum(-1)
     else:
         d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
@@ -61,7 +59,7 @@ def run_metrics(ctl: Controller, result: RunResult) -> dict[str, Any]:
     pose = np.asarray(log.rows["pose"])
     pos = pose[:, ctl.agents, :2]
     ev = pose[:, ctl.evaders[0], :2] if len(ctl.evaders) else None
-    cd = cumulative_distance(ctl.task["name"], pos, dt, ev)
+    cd = cumulative_distance(pos, dt, ev)
     comp = np.asarray(log.rows["t_compute"]) * 1000
     cmd = np.asarray(log.rows["cmd"])
     d = np.linalg.norm(pose[:, :, None, :2] - pose[:, None, :, :2], axis=-1)

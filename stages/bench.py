@@ -31,8 +31,12 @@ PEER_TARGET = (10, 1024, 4.0)  # N, B, and the least ratio of rendezvous +MLP ov
 PEER_COLUMNS = ("peer", "N", "B", "fixed", "+MLP", "rendezvous/peer", "+MLP")
 
 
-def _si(x: float) -> str:
-    return f"{x / 1e6:.2f}M" if x >= 1e6 else f"{x / 1e3:.1f}k"
+def _si(x: float | None) -> str:
+    return "-" if x is None else f"{x / 1e6:.2f}M" if x >= 1e6 else f"{x / 1e3:.1f}k"
+
+
+def _ratio(x: float | None) -> str:
+    return "-" if x is None else f"{x:.1f}x"
 
 
 def _text_table(cells: Sequence[Sequence[str]]) -> str:
@@ -46,14 +50,14 @@ def _text_table(cells: Sequence[Sequence[str]]) -> str:
 
 def format_table(rows: Sequence[EnvSpeed]) -> str:
     cells = [COLUMNS] + [(r.task, str(r.n_agents), str(r.batch), _si(r.torch), _si(r.torch_policy), _si(r.numpy),
-                          _si(r.numpy_policy), f"{r.ratio:.1f}x", f"{r.ratio_policy:.1f}x") for r in rows]
+                          _si(r.numpy_policy), _ratio(r.ratio), _ratio(r.ratio_policy)) for r in rows]
     return _text_table(cells)
 
 
 def target_lines(rows: Sequence[EnvSpeed]) -> list[str]:
     by_cell = {(r.task, r.n_agents, r.batch): r.as_dict() for r in rows}
     out = []
-    for targets, fmt in ((TARGETS, _si), (RATIO_TARGETS, lambda x: f"{x:.1f}x")):
+    for targets, fmt in ((TARGETS, _si), (RATIO_TARGETS, _ratio)):
         for (task, n, b, col), least in targets.items():
             if (task, n, b) in by_cell:
                 got = float(by_cell[(task, n, b)][col])

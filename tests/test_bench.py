@@ -5,17 +5,19 @@ is a stable argsort, and the bench returns well-formed rows. `sgf bench train`: 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 import torch
 from cli_support import run_cli
-from conftest import TASK_NAMES, random_actions, random_state
+from conftest import random_actions, random_state
 
 from sgf_cli.bench.envs import EnvSpeed, bench_envs, env_speed, mlp_policy, numpy_weights, timed
 from sgf_cli.bench.numpy_ref import mlp_forward, numpy_reference
 from sgf_cli.bench.train import TrainCost, bench_train, expert_batch, timed_round
+from sgf_cli.config import PAPER_TASKS
 from sgf_cli.envs import get_task
 from sgf_cli.envs.base import NETWORK_MIN_ROWS, nearest_first, pairs, sorting_network
 from sgf_cli.errors import SgfError
@@ -28,13 +30,8 @@ B = 48
 
 
 def world_arrays(task, state, i):
-    """World i of a torch state as the numpy reference's tuple."""
-    t = int(state.t[i])
-    if task.name == "rendezvous":
-        return state.pos[i].numpy(), state.vel[i].numpy(), t
-    if task.name == "pursuit":
-        return state.pos[i].numpy(), state.vel[i].numpy(), state.evader_pos[i].numpy(), state.evader_vel[i].numpy(), t
-    return state.pos[i].numpy(), state.heading[i].numpy(), t
+    """World i of a torch state as the numpy reference's tuple: the state's fields in order, the clock last."""
+    return (*(getattr(state, f.name)[i].numpy() for f in dataclasses.fields(state) if f.name != "t"), int(state.t[i]))
 
 
 @pytest.mark.parametrize("n", [2, 5, 11])
@@ -47,6 +44,8 @@ def test_numpy_reference_steps_like_the_torch_task(task_name, n):
     nxt, reward, term, trunc, obs = task.step_observe(state, action)
     obs0 = task.observe(state)
     ref = numpy_reference(task)
+    if ref is None:
+        pytest.skip(f"{task_name} has no numpy reference")
     for i in range(B):
         world = world_arrays(task, state, i)
         np.testing.assert_allclose(ref.observe(world), obs0[i].numpy(), rtol=1e-5, atol=1e-5)
@@ -59,7 +58,7 @@ def test_numpy_reference_steps_like_the_torch_task(task_name, n):
         np.testing.assert_allclose(o, obs[i].numpy(), rtol=1e-5, atol=1e-5)
         assert o.dtype == np.float32 and o.shape == (n, task.obs_dim)
     assert trunc.any() and (~trunc).any()
-    if task_name == "pursuit":
+    if task.termination:
         assert term.any()
 
 
@@ -191,9 +190,20 @@ def test_bad_bench_arguments_name_the_parameter(tmp_path, args, kwargs, what):
     assert not out.exists()
 
 
-def test_every_task_has_a_reference():
-    for name in TASK_NAMES:
+def test_the_paper_s_tasks_have_a_reference():
+    for name in PAPER_TASKS:
         assert numpy_reference(get_task(name)).task.name == name
+
+
+def test_a_task_without_a_reference_shows_dashes(monkeypatch):
+    """A task with no numpy reference still gets its torch columns; its numpy ones are '-' (None in the CSV)."""
+    from sgf_cli.bench import numpy_ref
+    from sgf_cli.envs.rendezvous import Rendezvous
+
+    monkeypatch.delitem(numpy_ref.REFERENCES, Rendezvous)
+    (row,) = bench_envs(["rendezvous"], [3], [1], seconds=0.03)
+    assert row.torch > 0 and row.numpy is row.numpy_policy is row.ratio is row.ratio_policy is None
+    assert format_table([row]).splitlines()[-1].split()[-4:] == ["-"] * 4
 
 
 # -- sgf bench train ----------------------------------------------------------------------------

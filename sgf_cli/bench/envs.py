@@ -33,16 +33,16 @@ class EnvSpeed:
     batch: int
     torch: float
     torch_policy: float
-    numpy: float
-    numpy_policy: float
+    numpy: float | None  # None: the task has no numpy reference
+    numpy_policy: float | None
 
     @property
-    def ratio(self) -> float:
-        return self.torch / self.numpy
+    def ratio(self) -> float | None:
+        return None if self.numpy is None else self.torch / self.numpy
 
     @property
-    def ratio_policy(self) -> float:
-        return self.torch_policy / self.numpy_policy
+    def ratio_policy(self) -> float | None:
+        return None if self.numpy_policy is None else self.torch_policy / self.numpy_policy
 
     def as_dict(self) -> dict[str, float | int | str]:
         return {**asdict(self), "ratio": self.ratio, "ratio_policy": self.ratio_policy}
@@ -106,9 +106,12 @@ def torch_speed(task: Task, batch: int, seconds: float, policy: bool, seed: int 
         return timed(step, seconds, clock=clock) * batch * task.n_agents
 
 
-def numpy_speed(task: Task, batch: int, seconds: float, policy: bool, seed: int = 0, clock: str = "wall") -> float:
-    """Agent-steps/s of the numpy reference stepping `batch` worlds one at a time."""
+def numpy_speed(task: Task, batch: int, seconds: float, policy: bool, seed: int = 0, clock: str = "wall"
+                ) -> float | None:
+    """Agent-steps/s of the numpy reference stepping `batch` worlds one at a time; None without a reference."""
     ref = numpy_reference(task)
+    if ref is None:
+        return None
     weights = numpy_weights(mlp_policy(task.obs_dim, task.act_dim, seed))
     rng = np.random.default_rng(seed)
     worlds = [ref.reset(rng) for _ in range(batch)]

@@ -1,4 +1,4 @@
-"""The three tasks one world at a time in numpy, agents vectorised inside a world: how the original
+"""The paper's three tasks one world at a time in numpy, agents vectorised inside a world: how the original
 ma_envs steps, kept lean (float32 arrays, no per-agent objects). `sgf bench envs` sets their speed beside
 the batched torch tasks, and the tests check that they compute the same dynamics.
 
@@ -202,14 +202,14 @@ class NumpyVicsek:
 
 
 NumpyReference = NumpyRendezvous | NumpyPursuit | NumpyVicsek
+REFERENCES: dict[type[Task], type] = {Rendezvous: NumpyRendezvous, Pursuit: NumpyPursuit, Vicsek: NumpyVicsek}
 
 
-def numpy_reference(task: Task) -> NumpyReference:
-    """The one-world numpy version of a torch task, with the same constants."""
-    for torch_cls, ref_cls in ((Rendezvous, NumpyRendezvous), (Pursuit, NumpyPursuit), (Vicsek, NumpyVicsek)):
-        if isinstance(task, torch_cls):
-            return ref_cls(task)  # type: ignore[arg-type]
-    raise ValueError(f"task: no numpy reference for {task.name!r}")
+def numpy_reference(task: Task) -> NumpyReference | None:
+    """The one-world numpy version of a torch task, with the same constants; None for a task without one (its
+    exact class: a task built on another's is another task)."""
+    ref = REFERENCES.get(type(task))
+    return None if ref is None else ref(task)
 
 
 def mlp_forward(weights: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:

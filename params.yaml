@@ -6,7 +6,7 @@
 
 # The task every stage shares (the grid's cells set name and n_agents themselves).
 task:
-  name: rendezvous                    # rendezvous | pursuit | vicsek
+  name: rendezvous                    # rendezvous | pursuit | vicsek | any other of sgf_cli/task_names.py
   n_agents: 5                         # number of agents N
   params: {}                          # any task constant, e.g. {max_steps: 100}
 

@@ -104,7 +104,7 @@ class Section:
 
 @dataclass(frozen=True)
 class TaskConfig(Section):
-    name: str = param("rendezvous", "rendezvous | pursuit | vicsek")
+    name: str = param("rendezvous", "rendezvous | pursuit | vicsek | any other of sgf_cli/task_names.py")
     n_agents: int = param(5, "number of agents N")
     params: dict = param({}, "any task constant, e.g. {max_steps: 100}")
 
@@ -345,10 +345,14 @@ class GridConfig(Section):
         _grid_lists("grid", self)
 
 
+PAPER_TASKS = ("rendezvous", "pursuit", "vicsek")  # the paper's, each with its keys below (and dvc.yaml's stages)
+
+
 @dataclass(frozen=True)
 class PaperConfig(Section):
     """The paper's full grid under data/paper/ (main figure, SAD ablation, agent counts): off while extent
-    is [], on with extent [full] (`dvc exp run -S 'paper.extent=[full]'`)."""
+    is [], on with extent [full] (`dvc exp run -S 'paper.extent=[full]'`). Its tasks are PAPER_TASKS, whatever
+    else the registry holds."""
 
     extent: list[str] = param([], "")
     seeds: list[int] = param([0, 1, 2, 3, 4], "")

@@ -22,6 +22,7 @@ from typing import Any
 
 from sgf_cli import __version__
 from sgf_cli.config import (
+    PAPER_TASKS,
     VARIANTS,
     AugmentConfig,
     CollectConfig,
@@ -36,7 +37,6 @@ from sgf_cli.config import (
 )
 from sgf_cli.errors import SgfError
 from sgf_cli.methods import ADVERSARIAL, ALGOS, VARIANT_FLAGS, has_variant
-from sgf_cli.task_names import TASK_NAMES
 from stages.io import SCORES
 
 GRID_ROOT = "data/grid"
@@ -162,7 +162,7 @@ def paper_cells(paper: PaperConfig, root: str = PAPER_ROOT) -> list[Cell]:
     if not paper.extent:
         return []
     cells = []
-    for t in TASK_NAMES:
+    for t in PAPER_TASKS:
         cells += _product(root, [t], paper.main_agents, getattr(paper, f"{t}_demos"), paper.algos,
                           paper.main_variants, paper.seeds)
         cells += _product(root, [t], paper.count_agents, getattr(paper, f"{t}_count_demos"), paper.algos,
@@ -204,7 +204,7 @@ def grid_teams(grid: GridConfig, root: str = GRID_ROOT) -> list[Team]:
 
 
 def paper_teams(paper: PaperConfig, root: str = PAPER_ROOT) -> list[Team]:
-    return [Team(root, t, n) for t in TASK_NAMES for n in paper.agents] if paper.extent else []
+    return [Team(root, t, n) for t in PAPER_TASKS for n in paper.agents] if paper.extent else []
 
 
 def expand(params: Params) -> tuple[list[Team], list[Cell]]:

@@ -7,9 +7,9 @@ import math
 import pytest
 import torch
 
-from sgf_cli.envs import get_task
+from sgf_cli.envs import TASKS, get_task
 
-TASK_NAMES = ("rendezvous", "pursuit", "vicsek")
+TASK_NAMES = tuple(TASKS)  # from the registry: a new task is parametrized in automatically
 
 
 def _wall_points(gen: torch.Generator, b: int, n: int, half: float, v_max: float):
@@ -24,12 +24,17 @@ def _wall_points(gen: torch.Generator, b: int, n: int, half: float, v_max: float
     return pos, vel
 
 
+def is_torus(task) -> bool:
+    return hasattr(task, "min_image")
+
+
 def random_state(task, gen: torch.Generator, b: int):
-    """A batch of states in the task's own layout, built through state_from_vector."""
+    """A batch of states in the task's own layout, built through state_from_vector: agents on a torus with
+    headings (Vicsek), else point masses (positions and velocities), with an evader where the task has one."""
     n = task.n_agents
     t = torch.randint(0, task.horizon, (b,), generator=gen)
     t[: b // 4] = task.horizon - 1  # a quarter of the worlds reach the time limit in one step
-    if task.name == "vicsek":
+    if is_torus(task):
         # Every agent within one step (0.5) of the seam of the torus, on either side, or anywhere.
         step = task.v0 * task.dt
         near = task.half - torch.rand(b, n, 2, generator=gen) * step
@@ -41,7 +46,7 @@ def random_state(task, gen: torch.Generator, b: int):
         vec = torch.cat([pos.reshape(b, -1), heading.reshape(b, -1)], -1)
         return task.state_from_vector(vec, t)
     pos, vel = _wall_points(gen, b, n, task.half, 1.2 * task.v_max)  # some above v_max: the speed clip
-    if task.name == "rendezvous":
+    if not task.n_uncontrolled:
         return task.state_from_vector(torch.cat([pos.reshape(b, -1), vel.reshape(b, -1)], -1), t)
     ev, ev_vel = _wall_points(gen, b, 1, task.half, task.evader_speed)
     ev, ev_vel = ev[:, 0], ev_vel[:, 0]

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 from cli_support import run_cli
+from conftest import TASK_NAMES
 
 from sgf_cli.data import augment, augmented_meta, collect, read_demos, read_meta, replay, write_demos
 from sgf_cli.envs import get_task
@@ -27,7 +28,7 @@ def demos_of(task, episodes: int = 8, with_obs: bool = True):
     return collect(task, pol, episodes, 5, {"expert": "scripted"}, with_obs=with_obs, num_envs=8)[0]
 
 
-@pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_augmented_rows_are_exactly_rho_g_of_their_source_rows(name):
     task = small(name)
     d = demos_of(task)
@@ -50,11 +51,11 @@ def test_augmented_rows_are_exactly_rho_g_of_their_source_rows(name):
     assert not torch.equal(aug.state[aug.g == 4], d.state)
 
 
-@pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_replaying_augmented_rows_reproduces_their_next_states(name):
     task = small(name)
     d = demos_of(task, with_obs=False)
-    if name == "pursuit":
+    if task.termination:
         assert bool(d.terminated.any())  # captures, whose next state is the final one
     group = dihedral(4)
     aug = augment(d, task, group, augmented_meta(d.meta, group, True, "0" * 64))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 from cli_support import run_cli
+from conftest import TASK_NAMES
 
 from sgf_cli.data import collect, read_demos, read_meta
 from sgf_cli.envs import get_task
@@ -18,7 +19,7 @@ def episode_ends(d) -> torch.Tensor:
     return last
 
 
-@pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_rows_are_whole_episodes_in_order_with_true_next_states(name):
     task = get_task(name, n_agents=4, max_steps={"pursuit": 120}.get(name, 40))
     d, res = collect(task, scripted_policy(task, torch.Generator().manual_seed(1)), 10, 7, {"expert": "scripted"},

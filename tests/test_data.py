@@ -10,6 +10,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
+from conftest import TASK_NAMES
 
 from sgf_cli.data import (
     META_KEY,
@@ -52,7 +53,7 @@ def assert_same(a: Demos, b: Demos) -> None:
         assert x.dtype == y.dtype and x.shape == y.shape and torch.equal(x, y), name
 
 
-@pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_round_trip_keeps_every_column_and_the_metadata(tmp_path, name):
     task = small(name)
     d = demos_of(task, with_obs=True)

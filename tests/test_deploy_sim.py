@@ -13,6 +13,7 @@ from sgf_cli.deploy.fleet import SimFleet
 from sgf_cli.deploy.fleet_config import FleetConfig, limos
 from sgf_cli.deploy.loop import Controller, random_policy, scripted
 from sgf_cli.deploy.metrics import run_metrics
+from sgf_cli.deploy.observe import evaders
 from sgf_cli.deploy.preflight import DeployAbort, DeployOptions
 from sgf_cli.deploy.simulator import FleetSim, SimParams, parse_fault
 from sgf_cli.envs import get_task
@@ -25,7 +26,7 @@ def _task(name: str, n: int) -> dict:
 def _run(name="rendezvous", n=5, faults=(), duration=12.0, policy="scripted", seed=1, drive="differential",
          estop_at=None, armed=True, on_status=None):
     task = _task(name, n)
-    ev = 1 if name == "pursuit" else 0
+    ev = evaders(task)
     cfg = FleetConfig(robots=limos(n + ev, ev, drive))
     sim = FleetSim(cfg, SimParams(), tuple(parse_fault(f) for f in faults), seed=seed, task=task)
     fleet = SimFleet(cfg, sim, estop_at=estop_at)
@@ -73,7 +74,7 @@ def test_rendezvous_converges_safely_and_ends_with_zeros(drive):
 def test_scripted_beats_random_on_cumulative_distance():
     good = _run(duration=8.0)
     bad = _run(duration=8.0, policy="random")
-    assert run_metrics(*good)["cumulative_distance"] < 0.8 * run_metrics(*bad)["cumulative_distance"]
+    assert run_metrics(*good[:2])["cumulative_distance"] < 0.8 * run_metrics(*bad[:2])["cumulative_distance"]
 
 
 def test_frozen_pose_stops_that_robot_within_the_timeout():
@@ -140,7 +141,7 @@ def test_pursuit_with_a_prey_robot():
     assert good[1].completed and bad[1].completed
     assert not good[2]["collisions"] and not good[2]["exits"]
     assert 4 not in {int(i) for i in np.array(good[2]["commands"])[:, 1]}  # the prey is never commanded
-    assert run_metrics(*good)["cumulative_distance"] < run_metrics(*bad)["cumulative_distance"]
+    assert run_metrics(*good[:2])["cumulative_distance"] < run_metrics(*bad[:2])["cumulative_distance"]
 
 
 def test_fleet_must_match_the_task():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from sgf_cli.envs import make, parallel_env
+from sgf_cli.envs import get_task, make, parallel_env
 from sgf_cli.envs.rollout import random_policy, rollout, scripted_policy
 
 
@@ -43,7 +43,7 @@ def test_vecenv_resets_draw_from_the_env_seed(task_name):
     c = vec_trajectory(task_name, 5, steps=30)
     # Step 25 ends every episode; the observations right after it are fresh worlds.
     after = 1 + 5 * 24
-    if task_name != "pursuit":  # pursuit can capture earlier under other actions
+    if not get_task(task_name).termination:  # pursuit can capture earlier under other actions
         assert torch.equal(a[after], b[after])
     assert not torch.equal(a[after], c[after])
 

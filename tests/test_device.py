@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import pytest
 import torch
+from conftest import TASK_NAMES
 from test_train import TASK, TINY, demos  # noqa: F401
 
 from sgf_cli.config import TrainConfig, TrainExpertConfig, torch_device
@@ -54,7 +55,7 @@ def test_train_refuses_a_missing_cuda_before_writing(demos, tmp_path):  # noqa: 
 
 
 @CUDA
-@pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_cuda_worlds_match_cpu_worlds(name):
     task = get_task(name, n_agents=4)
     cpu, gpu = VecEnv(task, 8, seed=1), VecEnv(task, 8, seed=1, device="cuda")

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from conftest import TASK_NAMES
 
 from sgf_cli.envs import get_task
 from sgf_cli.irl.batch import TransitionBatch, random_elements, transform_batch
@@ -56,7 +57,7 @@ def test_a_seeded_generator_draws_the_init_the_global_seed_drew(algo):
     assert old.keys() == new.keys() and all(torch.equal(old[k], new[k]) for k in old)
 
 
-@pytest.mark.parametrize("name", ["rendezvous", "pursuit", "vicsek"])
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_sad_transform_is_rho_g_and_keeps_pairs(name):
     task = get_task(name, n_agents=4)
     b = batch_of(task, 16)

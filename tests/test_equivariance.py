@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import TASK_NAMES, random_actions, random_state
+from conftest import TASK_NAMES, is_torus, random_actions, random_state
 
 from sgf_cli.envs import get_task
 from sgf_cli.envs.pursuit import evader_direction
@@ -23,7 +23,7 @@ def close(a, b, atol=ATOL):
 def assert_states_close(task, s1, s2):
     v1, v2 = task.global_state(s1), task.global_state(s2)
     assert torch.equal(s1.t, s2.t)
-    if task.name == "vicsek":
+    if is_torus(task):
         n2 = 2 * task.n_agents
         d = task.min_image(v1[:, :n2] - v2[:, :n2])  # positions modulo the torus
         close(d, torch.zeros_like(d), atol=RTOL * task.half)
@@ -47,11 +47,11 @@ def test_random_states_reach_the_awkward_places(case):
     task, state, action = case
     _, _, term, trunc = task.step(state, action)
     assert trunc.any() and (~trunc).any()
-    if task.name == "vicsek":
+    if is_torus(task):
         assert ((task.half - state.pos.abs()) < task.v0 * task.dt).float().mean() > 0.5
     else:
         assert (state.pos.abs() == task.half).any()
-    if task.name == "pursuit":
+    if task.n_uncontrolled:
         assert term.any() and (~term).any()
         assert (state.evader_pos.abs() == task.half).any()
 
@@ -101,7 +101,7 @@ def test_scripted_rollouts_commute_with_the_group(name, law):
     for g in G:
         s, sg = state, task.transform_state(state, g)
         for _ in range(10):
-            if name == "vicsek":
+            if hasattr(task, "expert_action"):  # a noisy rule (Vicsek's): its noise-free part
                 a = task.expert_action(s, torch.zeros(32, 5))
                 ag = task.expert_action(sg, torch.zeros(32, 5))
             else:

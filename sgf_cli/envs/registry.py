@@ -7,11 +7,12 @@ import math
 from typing import Any
 
 from sgf_cli.envs.base import Task, TaskParamError
+from sgf_cli.envs.formation import Formation
 from sgf_cli.envs.pursuit import Pursuit
 from sgf_cli.envs.rendezvous import Rendezvous
 from sgf_cli.envs.vicsek import Vicsek
 
-TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (Rendezvous, Pursuit, Vicsek)}
+TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (Rendezvous, Pursuit, Vicsek, Formation)}
 
 
 def get_task(name: str, **params: Any) -> Task:

@@ -206,6 +206,19 @@ def test_a_task_without_a_reference_shows_dashes(monkeypatch):
     assert format_table([row]).splitlines()[-1].split()[-4:] == ["-"] * 4
 
 
+def test_bench_envs_of_a_task_without_a_reference(monkeypatch, capsys, tmp_path):
+    """formation has no numpy reference: `sgf bench envs` times its torch side and shows '-' for numpy."""
+    out = tmp_path / "envs.csv"
+    code, text, err = run_cli(monkeypatch, capsys, "bench", "envs", "--tasks", "formation", "--agents", "3",
+                              "--batches", "2", "--seconds", "0.03", "--out", str(out))
+    assert code == 0, err
+    row = next(line.split() for line in text.splitlines() if line.startswith("formation"))
+    assert row[:3] == ["formation", "3", "2"] and row[-4:] == ["-"] * 4
+    with out.open() as f:
+        (rec,) = list(csv.DictReader(f))
+    assert float(rec["torch_policy"]) > 0 and rec["numpy"] == rec["ratio"] == ""
+
+
 # -- sgf bench train ----------------------------------------------------------------------------
 
 TINY_TRAIN = MappoConfig(num_envs=4, rollout_steps=12, epochs=2, minibatches=2, hidden=(16, 16))

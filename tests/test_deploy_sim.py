@@ -144,6 +144,25 @@ def test_pursuit_with_a_prey_robot():
     assert run_metrics(*good[:2])["cumulative_distance"] < run_metrics(*bad[:2])["cumulative_distance"]
 
 
+def test_formation_runs_on_a_fleet_with_its_own_law():
+    """formation observes as rendezvous does (its fleet twin) but its law has no numpy twin: deploy's scripted
+    policy runs the task's own, and the robots close on the ring."""
+    from sgf_cli.config import TaskConfig
+    from stages.deploy import policy_for
+
+    decide, task, _ = policy_for("scripted", TaskConfig(name="formation", n_agents=4), 0)
+    cfg = FleetConfig(robots=limos(4))
+    fleet = SimFleet(cfg, FleetSim(cfg, SimParams(), seed=1, task=task))
+    fleet.connect(1.0)
+    ctl = Controller(task, cfg, fleet, decide, DeployOptions(duration=12.0))
+    res = ctl.execute()
+    assert res.completed and res.stopped_confirmed, res.reason
+    state = np.asarray(res.log.rows["state"])  # the sim frame's [pos, vel]
+    off = [np.abs(np.linalg.norm(s[:8].reshape(4, 2), axis=-1) - task["radius"]).mean() for s in state[[0, -1]]]
+    assert off[1] < 0.2 * off[0]
+    assert run_metrics(ctl, res)["min_separation_m"] >= cfg.limits.min_separation - 0.05
+
+
 def test_fleet_must_match_the_task():
     task = _task("rendezvous", 5)
     cfg = FleetConfig(robots=limos(4))

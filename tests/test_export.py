@@ -73,6 +73,14 @@ def test_tampered_pairs_and_mismatched_sidecars_are_refused():
         verify(onnx, bad)
 
 
+def test_formation_exports_through_its_fleet_twin():
+    """A task that joined with no line in deploy/ exports, its recorded observations re-checked by its twin."""
+    task = get_task("formation", n_agents=4)
+    onnx, spec = export_policy(_actor(task), task, "x" * 64, pairs=4)
+    assert spec["task"]["name"] == "formation" and spec["roles"] == {"agent": 4, "evader": 0}
+    verify(onnx, spec)
+
+
 def test_vicsek_cannot_be_exported():
     task = get_task("vicsek", n_agents=3)
     with pytest.raises(PolicyMismatch, match="cannot be deployed"):

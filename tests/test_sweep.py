@@ -190,6 +190,25 @@ def test_a_team_made_with_other_configs_is_remade(tmp_path, monkeypatch):
     assert team_complete(job)
 
 
+def test_a_fourth_task_runs_its_grid_cell_and_reports(tmp_path, monkeypatch):
+    """A task that only joined the registry (formation) runs as a grid cell end to end, team and cell, and the
+    report shows it: nothing beside its module names it."""
+    project = tmp_path / "p"
+    project.mkdir()
+    params = tiny_params(project / "params.yaml", [20], ["sad"])
+    monkeypatch.chdir(project)
+    res = CliRunner().invoke(app, ["sweep", "--params", str(params), "-j", "1", "--set", "grid.tasks=[formation]"])
+    assert res.exit_code == 0, res.output
+    cell = Cell("data/grid", "formation", 3, 20, "ma-gail", "sad", 0)
+    assert "2 run, 0 already complete, 0 failed" in res.output  # its team and its cell
+    m = json.loads((project / cell.metrics).read_text())
+    assert m["task"] == "formation" and m["n_agents"] == 3 and m["demos"] == 20
+    r = CliRunner().invoke(app, ["report", "data/grid/cells", "--out", "report", "--params", str(params)])
+    assert r.exit_code == 0, r.output
+    assert json.loads((project / "report" / "report.json").read_text())["runs"] == 1
+    assert "| formation | 3 | 20 |" in (project / "report" / "cells.md").read_text()
+
+
 def _cell_id() -> str:
     return Cell("data/grid", "rendezvous", 3, 20, "ma-gail", "none", 0).id
 

@@ -37,7 +37,8 @@ BAD_VALUES = [
     ("pursuit", "r_c", -1.0), ("vicsek", "r_v", -1.0), ("vicsek", "v0", 0.0), ("vicsek", "noise", -0.1),
     ("rendezvous", "damping", 1.0), ("pursuit", "init_half", 60.0), ("rendezvous", "max_steps", 0),
     ("rendezvous", "action_cost", -0.1), ("vicsek", "dt", -0.1), ("rendezvous", "r_c", math.inf),
-    ("vicsek", "r_v", math.nan),
+    ("vicsek", "r_v", math.nan), ("formation", "radius", 0.0), ("formation", "radius", 50.0),
+    ("formation", "r_c", -1.0),
 ]
 
 

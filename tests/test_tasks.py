@@ -20,6 +20,7 @@ DIMS = {  # (obs_dim, act_dim, state_dim, horizon) as docs/design.md counts them
     "rendezvous": lambda n: (4 + 5 * (n - 1), 2, 4 * n, 200),
     "pursuit": lambda n: (9 + 5 * (n - 1), 2, 4 * n + 4, 500),
     "vicsek": lambda n: (2 + 5 * (n - 1), 1, 4 * n, 300),
+    "formation": lambda n: (4 + 5 * (n - 1), 2, 4 * n, 200),
 }
 
 
@@ -149,6 +150,36 @@ def test_vicsek_turn_wrap_and_order():
     assert not te.any() and not tr.any()
 
 
+def test_formation_reward_and_law_by_hand():
+    """N evenly spread on the ring at rest: no reward to gain and nothing for the law to do. Off it, the reward
+    counts the distance from the ring over R and the crowding below the spacing, and the law pulls back."""
+    task = get_task("formation", n_agents=4, radius=30.0)
+    assert task.spacing == pytest.approx(30.0 * math.sqrt(2))
+    ring = torch.tensor([[[30.0, 0.0], [0.0, 30.0], [-30.0, 0.0], [0.0, -30.0]]])
+    at_rest = RendezvousState(ring, torch.zeros_like(ring), torch.zeros(1, dtype=torch.long))
+    torch.testing.assert_close(task.scripted_action(at_rest), torch.zeros(1, 4, 2), atol=1e-6, rtol=0)
+    _, r, te, tr = task.step(at_rest, torch.zeros(1, 4, 2))
+    torch.testing.assert_close(r, torch.zeros(1, 4), atol=1e-6, rtol=0)
+    assert not te.any() and not tr.any()
+    # Agent 0 moved to the centre: 30 from the ring (off_ring 30/30 of 4 agents) and 30 from the others, below
+    # s = 42.43 (each such pair counts 1 - 30/s twice of 12 ordered pairs; the others are s or 60 apart). The law
+    # has no ring point to pull it to: it is pushed from the three sides, and (0, 30) away from it.
+    pos = ring.clone()
+    pos[0, 0] = 0.0
+    s = RendezvousState(pos, torch.zeros_like(pos), torch.zeros(1, dtype=torch.long))
+    push = 2 * (1 - 30.0 / task.spacing)
+    a = task.scripted_action(s)
+    torch.testing.assert_close(a[0, :2], torch.tensor([[push, 0.0], [0.0, push]]), atol=1e-5, rtol=0)
+    _, r, _, _ = task.step(s, torch.zeros(1, 4, 2))  # at rest, with no action: nobody moves
+    expected = -(30.0 / 30.0 / 4 + 6 * (1 - 30.0 / task.spacing) / 12)
+    torch.testing.assert_close(r, torch.full((1, 4), expected))
+    # An agent outside the ring is pulled in.
+    pos = ring.clone()
+    pos[0, 0, 0] = 45.0
+    assert task.scripted_action(RendezvousState(pos, torch.zeros_like(pos), torch.zeros(1, dtype=torch.long)))[
+        0, 0, 0] < 0
+
+
 def test_observations_by_hand():
     task = get_task("rendezvous", n_agents=3)
     pos = torch.tensor([[[0.0, 0.0], [10.0, 0.0], [0.0, -4.0]]])
@@ -257,7 +288,8 @@ def test_policies_are_batched_and_bounded(task_name, policy):
 # Scripted vs random on the true return, a few episodes with fixed seeds (the figures of an earlier
 # numpy prototype in brackets): rendezvous -26 vs -170 (-23 vs -176), pursuit N=10 -157 vs -497 (-86 vs -494),
 # vicsek 297 vs 119 (297 vs 102). The margins below hold with plenty of room.
-BEATS = {"rendezvous": (5, 100.0), "pursuit": (10, 150.0), "vicsek": (5, 100.0)}
+# formation -19 vs -106 at N = 5.
+BEATS = {"rendezvous": (5, 100.0), "pursuit": (10, 150.0), "vicsek": (5, 100.0), "formation": (5, 50.0)}
 
 
 @pytest.mark.parametrize("name", TASK_NAMES)

@@ -13,6 +13,7 @@ from sgf_cli.deploy.fleet import SimFleet
 from sgf_cli.deploy.fleet_config import FleetConfig, limos
 from sgf_cli.deploy.loop import Controller, random_policy, scripted
 from sgf_cli.deploy.metrics import run_metrics
+from sgf_cli.deploy.observe import evaders
 from sgf_cli.deploy.preflight import DeployAbort, DeployOptions
 from sgf_cli.deploy.simulator import FleetSim, SimParams, parse_fault
 from sgf_cli.envs import get_task
@@ -25,7 +26,7 @@ def _task(name: str, n: int) -> dict:
 def _run(name="rendezvous", n=5, faults=(), duration=12.0, policy="scripted", seed=1, drive="differential",
          estop_at=None, armed=True, on_status=None):
     task = _task(name, n)
-    ev = 1 if name == "pursuit" else 0
+    ev = evaders(task)
     cfg = FleetConfig(robots=limos(n + ev, ev, drive))
     sim = FleetSim(cfg, SimParams(), tuple(parse_fault(f) for f in faults), seed=seed, task=task)
     fleet = SimFleet(cfg, sim, estop_at=estop_at)
@@ -73,8 +74,7 @@ def test_rendezvous_converges_safely_and_ends_with_zeros(drive):
 def test_scripted_beats_random_on_cumulative_distance():
     good = _run(duration=8.0)
     bad = _run(duration=8.0, policy="random")
-    distance = [run_metrics(ctl, res)["cumulative_distance"] for ctl, res, *_ in (good, bad)]
-    assert distance[0] < 0.8 * distance[1]
+    assert run_metrics(*good[:2])["cumulative_distance"] < 0.8 * run_metrics(*bad[:2])["cumulative_distance"]
 
 
 def test_frozen_pose_stops_that_robot_within_the_timeout():
@@ -141,8 +141,26 @@ def test_pursuit_with_a_prey_robot():
     assert good[1].completed and bad[1].completed
     assert not good[2]["collisions"] and not good[2]["exits"]
     assert 4 not in {int(i) for i in np.array(good[2]["commands"])[:, 1]}  # the prey is never commanded
-    distance = [run_metrics(ctl, res)["cumulative_distance"] for ctl, res, *_ in (good, bad)]
-    assert distance[0] < distance[1]
+    assert run_metrics(*good[:2])["cumulative_distance"] < run_metrics(*bad[:2])["cumulative_distance"]
+
+
+def test_formation_runs_on_a_fleet_with_its_own_law():
+    """formation observes as rendezvous does (its fleet twin) but its law has no numpy twin: deploy's scripted
+    policy runs the task's own, and the robots close on the ring."""
+    from sgf_cli.config import TaskConfig
+    from stages.deploy import policy_for
+
+    decide, task, _ = policy_for("scripted", TaskConfig(name="formation", n_agents=4), 0)
+    cfg = FleetConfig(robots=limos(4))
+    fleet = SimFleet(cfg, FleetSim(cfg, SimParams(), seed=1, task=task))
+    fleet.connect(1.0)
+    ctl = Controller(task, cfg, fleet, decide, DeployOptions(duration=12.0))
+    res = ctl.execute()
+    assert res.completed and res.stopped_confirmed, res.reason
+    state = np.asarray(res.log.rows["state"])  # the sim frame's [pos, vel]
+    off = [np.abs(np.linalg.norm(s[:8].reshape(4, 2), axis=-1) - task["radius"]).mean() for s in state[[0, -1]]]
+    assert off[1] < 0.2 * off[0]
+    assert run_metrics(ctl, res)["min_separation_m"] >= cfg.limits.min_separation - 0.05
 
 
 def test_fleet_must_match_the_task():

@@ -17,7 +17,7 @@ from sgf_cli.bench.envs import EnvSpeed, bench_envs, env_speed, mlp_policy, nump
 from sgf_cli.bench.numpy_ref import mlp_forward, numpy_reference
 from sgf_cli.bench.train import TrainCost, bench_train, expert_batch, timed_round
 from sgf_cli.envs import get_task
-from sgf_cli.envs.base import NETWORK_MIN_ROWS, nearest_first, pairs, sorting_network
+from sgf_cli.envs.base import NETWORK_MIN_ROWS, nearest_first, pair_distances, sorting_network
 from sgf_cli.errors import SgfError
 from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer
 from sgf_cli.marl.mappo import MappoConfig
@@ -83,7 +83,7 @@ def test_neighbour_sort_is_a_stable_argsort_on_both_paths(n):
         pos = (torch.rand(b, n, 2, generator=gen) * 2 - 1) * 50
         pos = torch.where(torch.rand(b, n, 2, generator=gen) < 0.5, pos.sign() * 50, pos)
         pos[:, -1] = pos[:, 0]
-        dist = pairs(pos).dist
+        dist = pair_distances(pos).permute(2, 0, 1)  # [B, N, N], row i and column j
         order, d = nearest_first(dist)
         want = dist.masked_fill(torch.eye(n, dtype=torch.bool), math.inf).argsort(dim=-1, stable=True)[..., : n - 1]
         assert torch.equal(order, want)

@@ -190,27 +190,22 @@ def point_mass_step(
     return p, v
 
 
-@dataclass(frozen=True)
-class Pairs:
-    """Pairwise offsets of one batch of agents, row i and column j: dx = x_j - x_i. The reward of a step
-    and the observation of the state it reaches share one."""
-
-    dx: torch.Tensor  # [B, N, N]
-    dy: torch.Tensor  # [B, N, N]
-    dist: torch.Tensor  # [B, N, N], sqrt(dx^2 + dy^2): symmetric in (dx, dy), so exactly D4-invariant
-
-
-def pairs(pos: torch.Tensor, offset: Callable[[torch.Tensor], torch.Tensor] | None = None) -> Pairs:
-    """The Pairs of positions [B, N, 2]; `offset` maps raw differences (e.g. to the minimum image).
-    x and y are kept apart: [B, N, N] tensors vectorise, a trailing axis of 2 does not."""
-    x, y = pos[..., 0], pos[..., 1]
-    dx, dy = x[:, None, :] - x[:, :, None], y[:, None, :] - y[:, :, None]
+def pair_distances(pos: torch.Tensor, offset: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+    """Distances [N, N, B] of positions [B, N, 2]: [i, j, b] is |p_j - p_i| in world b; `offset` maps raw
+    differences (e.g. to the minimum image). sqrt(dx^2 + dy^2) is symmetric in (dx, dy), so exactly
+    D4-invariant, and in i and j. The worlds are the last axis: with a handful of agents, loops over B
+    vectorise where loops over N or a trailing axis of 2 do not."""
+    x, y = pos.permute(2, 1, 0).contiguous()
+    dx, dy = x - x[:, None], y - y[:, None]
     if offset is not None:
         dx, dy = offset(dx), offset(dy)
-    return Pairs(dx, dy, (dx * dx + dy * dy).sqrt())
+    d2 = dx * dx
+    d2 += dy * dy
+    return d2.sqrt_()
 
 
 NETWORK_MIN_ROWS = 2048  # below this many agents in a batch one torch.sort is cheaper than a sorting network
+INDEX_BITS = 28  # a float32 widened to float64 has 29 zero low bits; an index below 2**28 rounds away in .float()
 
 
 @functools.cache
@@ -238,50 +233,110 @@ def sorting_network(n: int) -> tuple[tuple[int, int], ...]:
     return tuple((i, j) for i, j in pairs_ if j < n)
 
 
-def sort_rows(keys: torch.Tensor) -> torch.Tensor:
-    """Each row of keys [M, K] sorted ascending. For many short rows a sorting network of column-wide
-    min/max (about K log^2 K vector ops) beats M small sorts; its result is the same."""
-    m, k = keys.shape
-    if m < NETWORK_MIN_ROWS or k < 2:
-        return keys.sort(dim=-1).values
-    cols = list(keys.t().contiguous().unbind(0))  # a private copy: every column may be overwritten
+def sort_columns(cols: list[torch.Tensor]) -> list[torch.Tensor]:
+    """Sort across the columns [M] of a table in place of the list (each column may be overwritten): the
+    sorting network of column-wide min/max, about K log^2 K vector ops for K columns."""
     spare = torch.empty_like(cols[0])
-    for i, j in sorting_network(k):
+    for i, j in sorting_network(len(cols)):
         lo, hi = cols[i], cols[j]
         torch.minimum(lo, hi, out=spare)
         torch.maximum(lo, hi, out=hi)
         cols[i], spare = spare, lo
-    return torch.stack(cols, 1)
+    return cols
+
+
+def sort_rows(keys: torch.Tensor) -> torch.Tensor:
+    """Each row of keys [M, K] sorted ascending. For many short rows a sorting network beats M small
+    sorts; its result is the same."""
+    m, k = keys.shape
+    if m < NETWORK_MIN_ROWS or k < 2:
+        return keys.sort(dim=-1).values
+    return torch.stack(sort_columns(list(keys.t().contiguous().unbind(0))), 1)  # a private copy
+
+
+def nearest(dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The other agents nearest first from distances [N, N, B] where [j, i, b] is column j of row (b, i)
+    (pair_distances, being symmetric, is one): (row [B, N, N-1], the flat index b*N + j of each neighbour
+    j, and its distance [B, N, N-1]), ties broken by the lower index as a stable sort would. Distances are
+    invariant under the group, so the order is too and observe stays equivariant.
+
+    A float32 distance d >= 0 widened to float64 has 29 zero low bits whose int64 pattern orders like d:
+    the row goes into those bits, so one sort of unique keys yields both the order and the sorted
+    distances. The diagonal (the agent itself) gets an infinite key and sorts last."""
+    n, _, b = dist.shape
+    base = n * torch.arange(b, device=dist.device)
+    if dist.dtype != torch.float32 or b * n >= 1 << INDEX_BITS:
+        rows = dist.permute(2, 1, 0)
+        order = rows.masked_fill(torch.eye(n, dtype=torch.bool, device=dist.device), math.inf)
+        order = order.argsort(dim=-1, stable=True)[..., : n - 1]
+        return order + base[:, None, None], rows.gather(-1, order)
+    keys = torch.empty(dist.shape, dtype=torch.float64, device=dist.device).copy_(dist)
+    keys.diagonal(0, 0, 1).fill_(math.inf)
+    ints = keys.view(torch.int64)
+    ints |= (torch.arange(n, device=dist.device)[:, None] + base)[:, None, :]
+    if b * n < NETWORK_MIN_ROWS:
+        srt = ints.view(n, n * b).t().sort(dim=-1).values[:, : n - 1].view(n, b, n - 1).transpose(0, 1)
+    else:
+        srt = torch.stack(sort_columns(list(ints.view(n, n * b).unbind(0)))[: n - 1]).view(n - 1, n, b)
+        srt = srt.permute(2, 1, 0)
+    srt = srt.contiguous()
+    return srt & ((1 << INDEX_BITS) - 1), srt.view(torch.float64).float()  # widening rounds the index bits away
 
 
 def nearest_first(dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Nearest-first order of the other agents from distances [B, N, N] (row i, column j): (index
-    [B, N, N-1], distance [B, N, N-1]), ties broken by the lower index as a stable sort would. Distances
-    are invariant under the group, so the order is too and observe stays equivariant.
-
-    A float32 distance d >= 0 widened to float64 has 29 zero low bits whose int64 pattern orders like d:
-    j goes into those bits, so one sort of unique keys yields both the order and the sorted distances."""
+    """`nearest` of distances [B, N, N] (row i, column j), with each neighbour's index j [B, N, N-1]."""
     b, n, _ = dist.shape
-    if dist.dtype != torch.float32:
-        order = dist.masked_fill(torch.eye(n, dtype=torch.bool, device=dist.device), math.inf)
-        order = order.argsort(dim=-1, stable=True)[..., : n - 1]
-        return order, dist.gather(-1, order)
-    keys = dist.double().view(torch.int64) | torch.arange(n, device=dist.device)
-    others = keys.view(b, n * n)[:, 1:].reshape(b, n - 1, n + 1)[:, :, :-1]  # the diagonal left out
-    srt = sort_rows(others.reshape(b * n, n - 1)).view(b, n, n - 1)
-    return srt & 0xFFFFFFF, srt.view(torch.float64).float()  # widening rounds the index bits away
+    rows, d = nearest(dist.permute(2, 1, 0))
+    return rows - n * torch.arange(b, device=dist.device)[:, None, None], d
 
 
-def write_neighbours(out: torch.Tensor, order: torch.Tensor,
-                     columns: Sequence[tuple[torch.Tensor, float]]) -> None:
-    """Fill out [B, N, (N-1)*F] with F features per neighbour, nearest first: column c is (x, scale)
-    with x either [B, N, N] (row i, column j; gathered by `order`) or already ordered [B, N, N-1],
-    written as x / scale. One interleaving copy at the end instead of F strided writes."""
-    b, n, k = order.shape
-    buf = torch.empty(len(columns), b, n, k, dtype=out.dtype, device=out.device)
-    for c, (x, scale) in enumerate(columns):
-        torch.div(x if x.shape[2] == k else x.gather(2, order), scale, out=buf[c])
-    out.view(b, n, k, len(columns)).copy_(buf.permute(1, 2, 3, 0))
+def _items(x: torch.Tensor) -> torch.Tensor:
+    """[B, N, 2] as [B*N] elements of twice the width: a pair moves as one element."""
+    return x.contiguous().view({torch.float32: torch.int64, torch.float64: torch.complex128}[x.dtype]).view(-1)
+
+
+@functools.lru_cache(maxsize=16)
+def _columns(n: int, own: int, device: torch.device) -> torch.Tensor:
+    """Which column of observation's table [2K pairs | 2K pairs | own | K distances] each column of the
+    observation [own | K x (pair, pair, distance)] is, K = n - 1 neighbours."""
+    k = n - 1
+    nb, f = torch.arange(5 * k) // 5, torch.arange(5 * k) % 5
+    return torch.cat([4 * k + torch.arange(own), torch.where(f < 4, (f // 2) * 2 * k + 2 * nb + f % 2,
+                                                             4 * k + own + nb)]).to(device)
+
+
+def observation(own: Sequence[tuple[torch.Tensor, float | None]], rows: torch.Tensor, dist: torch.Tensor,
+                columns: Sequence[tuple[torch.Tensor, float, bool]], dist_scale: float,
+                offset: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+    """An observation [B, N, F + 5(N-1)]: the agent's own features, then per neighbour (`nearest`'s rows
+    and dist) two pairs of columns and its distance. `own` holds (x [B, N, w], scale) written as x /
+    scale (x itself without one); `columns` holds (x [B, N, 2], scale, relative): the neighbour's x,
+    less the agent's own and mapped by `offset` where relative, over scale; the distance over dist_scale.
+
+    Each piece is computed whole into a table of one row per agent, and one gather of columns interleaves
+    them: [B, N, N-1, 5] written piece by piece would run loops of 2 elements. The pairs move as single
+    elements of twice the width, so the table's rows have an even length."""
+    b, n, k = rows.shape
+    width = sum(x.shape[-1] for x, _ in own)
+    table = dist.new_empty(b * n, (5 * k + width + 1) // 2 * 2)
+    for c, (x, scale, relative) in enumerate(columns):
+        out = table[:, 2 * k * c : 2 * k * (c + 1)]
+        got = _items(x).index_select(0, rows.view(-1)).view(x.dtype).view(b * n, 2 * k)
+        if relative:
+            got -= _items(x).view(b * n, 1).expand(b * n, k).contiguous().view(x.dtype)
+            if offset is not None:
+                got = offset(got)
+        torch.div(got, scale, out=out)
+    w = 4 * k
+    for x, scale in own:
+        out = table[:, w : w + x.shape[-1]].view(b, n, x.shape[-1])
+        if scale is None:
+            out.copy_(x)
+        else:
+            torch.div(x, scale, out=out)
+        w += x.shape[-1]
+    torch.div(dist.view(b * n, k), dist_scale, out=table[:, w : w + k])
+    return table.index_select(1, _columns(n, width, table.device)).view(b, n, width + 5 * k)
 
 
 def neighbour_features(count: int, prefix: str = "nb") -> tuple[Feature, ...]:
@@ -298,6 +353,7 @@ def uniform(generator: torch.Generator, shape: tuple[int, ...], half: float) -> 
 
 
 __all__ = [
-    "Layout", "Pairs", "Task", "TaskParamError", "nearest_first", "neighbour_features", "pairs", "point_mass_step",
-    "replace_where", "select", "sort_rows", "sorting_network", "uniform", "write_neighbours",
+    "Layout", "Task", "TaskParamError", "nearest", "nearest_first", "neighbour_features", "observation",
+    "pair_distances", "point_mass_step", "replace_where", "select", "sort_columns", "sort_rows", "sorting_network",
+    "uniform",
 ]

@@ -19,12 +19,12 @@ import torch
 from sgf_cli.envs.base import (
     Task,
     TaskParamError,
-    nearest_first,
+    nearest,
     neighbour_features,
-    pairs,
+    observation,
+    pair_distances,
     point_mass_step,
     uniform,
-    write_neighbours,
 )
 from sgf_cli.symmetry import Feature, Layout, Layouts
 
@@ -191,21 +191,11 @@ class Pursuit(Task):
         return PursuitState(pos, vel, ev, ev_vel, t), reward, terminated, truncated
 
     def observe(self, state: PursuitState) -> torch.Tensor:
-        b, n = state.pos.shape[:2]
-        geometry = pairs(state.pos)
-        order, dist = nearest_first(geometry.dist)
-        obs = torch.empty(b, n, 9 + 5 * (n - 1), dtype=state.pos.dtype, device=state.pos.device)
+        rows, dist = nearest(pair_distances(state.pos))
         e_rel = state.evader_pos[:, None, :] - state.pos
-        torch.div(state.pos, self.half, out=obs[..., 0:2])
-        torch.div(state.vel, self.v_max, out=obs[..., 2:4])
-        torch.div(e_rel, self.r_o, out=obs[..., 4:6])
-        torch.div(state.evader_vel[:, None, :] - state.vel, self.v_max, out=obs[..., 6:8])
-        torch.div(e_rel.norm(dim=-1, keepdim=True), self.r_o, out=obs[..., 8:9])
-        vx, vy = state.vel[..., 0], state.vel[..., 1]
-        write_neighbours(obs[..., 9:], order, [
-            (geometry.dx, self.r_c), (geometry.dy, self.r_c), (vx[:, None, :] - vx[:, :, None], self.v_max),
-            (vy[:, None, :] - vy[:, :, None], self.v_max), (dist, self.r_c)])
-        return obs
+        own = [(state.pos, self.half), (state.vel, self.v_max), (e_rel, self.r_o),
+               (state.evader_vel[:, None, :] - state.vel, self.v_max), (e_rel.norm(dim=-1, keepdim=True), self.r_o)]
+        return observation(own, rows, dist, [(state.pos, self.r_c, True), (state.vel, self.v_max, True)], self.r_c)
 
     def global_state(self, state: PursuitState) -> torch.Tensor:
         b = state.pos.shape[0]

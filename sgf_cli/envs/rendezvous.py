@@ -8,15 +8,14 @@ from functools import cached_property
 import torch
 
 from sgf_cli.envs.base import (
-    Pairs,
     Task,
     TaskParamError,
-    nearest_first,
+    nearest,
     neighbour_features,
-    pairs,
+    observation,
+    pair_distances,
     point_mass_step,
     uniform,
-    write_neighbours,
 )
 from sgf_cli.symmetry import Feature, Layout, Layouts
 
@@ -75,15 +74,15 @@ class Rendezvous(Task):
 
     def step(self, state: RendezvousState, action: torch.Tensor):
         nxt, a = self._move(state, action)
-        return (nxt, *self._outcome(nxt, a, pairs(nxt.pos)))
+        return (nxt, *self._outcome(nxt, a, pair_distances(nxt.pos)))
 
     def step_observe(self, state: RendezvousState, action: torch.Tensor):
         nxt, a = self._move(state, action)
-        geometry = pairs(nxt.pos)
-        return (nxt, *self._outcome(nxt, a, geometry), self._observe(nxt, geometry))
+        dist = pair_distances(nxt.pos)
+        return (nxt, *self._outcome(nxt, a, dist), self._observe(nxt, dist))
 
     def observe(self, state: RendezvousState) -> torch.Tensor:
-        return self._observe(state, pairs(state.pos))
+        return self._observe(state, pair_distances(state.pos))
 
     def _move(self, state: RendezvousState, action: torch.Tensor) -> tuple[RendezvousState, torch.Tensor]:
         a = action.clamp(-1.0, 1.0)
@@ -91,24 +90,18 @@ class Rendezvous(Task):
                                    a_max=self.a_max, v_max=self.v_max, half=self.half)
         return RendezvousState(pos, vel, state.t + 1), a
 
-    def _outcome(self, nxt: RendezvousState, a: torch.Tensor, geometry: Pairs):
+    def _outcome(self, nxt: RendezvousState, a: torch.Tensor, dist: torch.Tensor):
         n = self.n_agents
-        spread = geometry.dist.clamp(max=self.r_c).sum((1, 2)) / (n * (n - 1) * self.r_c)
+        b = dist.shape[-1]
+        spread = dist.view(n * n, b).t().contiguous().clamp(max=self.r_c).sum(-1) / (n * (n - 1) * self.r_c)
         cost = self.action_cost * (a * a).sum(-1).mean(-1)
         reward = (-(spread + cost))[:, None].expand(-1, n)
         return reward, torch.zeros_like(nxt.t, dtype=torch.bool), nxt.t >= self.max_steps
 
-    def _observe(self, state: RendezvousState, geometry: Pairs) -> torch.Tensor:
-        b, n = state.pos.shape[:2]
-        order, dist = nearest_first(geometry.dist)
-        obs = torch.empty(b, n, 4 + 5 * (n - 1), dtype=state.pos.dtype, device=state.pos.device)
-        torch.div(state.pos, self.half, out=obs[..., 0:2])
-        torch.div(state.vel, self.v_max, out=obs[..., 2:4])
-        vx, vy = state.vel[..., 0], state.vel[..., 1]
-        write_neighbours(obs[..., 4:], order, [
-            (geometry.dx, self.r_c), (geometry.dy, self.r_c), (vx[:, None, :] - vx[:, :, None], self.v_max),
-            (vy[:, None, :] - vy[:, :, None], self.v_max), (dist, self.r_c)])
-        return obs
+    def _observe(self, state: RendezvousState, dist: torch.Tensor) -> torch.Tensor:
+        rows, d = nearest(dist)
+        return observation([(state.pos, self.half), (state.vel, self.v_max)], rows, d,
+                           [(state.pos, self.r_c, True), (state.vel, self.v_max, True)], self.r_c)
 
     def global_state(self, state: RendezvousState) -> torch.Tensor:
         b = state.pos.shape[0]

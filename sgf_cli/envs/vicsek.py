@@ -13,7 +13,7 @@ from typing import ClassVar
 
 import torch
 
-from sgf_cli.envs.base import Task, TaskParamError, nearest_first, pairs, uniform, write_neighbours
+from sgf_cli.envs.base import Task, TaskParamError, nearest, observation, pair_distances, uniform
 from sgf_cli.symmetry import Feature, Layout, Layouts
 
 
@@ -91,15 +91,9 @@ class Vicsek(Task):
         return self.min_image(state.pos[:, None, :, :] - state.pos[:, :, None, :])
 
     def observe(self, state: VicsekState) -> torch.Tensor:
-        b, n = state.pos.shape[:2]
-        geometry = pairs(state.pos, self.min_image)
-        order, dist = nearest_first(geometry.dist)
-        obs = torch.empty(b, n, 2 + 5 * (n - 1), dtype=state.pos.dtype, device=state.pos.device)
-        obs[..., 0:2] = state.heading
-        hx, hy = state.heading[:, None, :, 0].expand(b, n, n), state.heading[:, None, :, 1].expand(b, n, n)
-        write_neighbours(obs[..., 2:], order, [(geometry.dx, self.r_v), (geometry.dy, self.r_v), (hx, 1.0), (hy, 1.0),
-                                               (dist, self.r_v)])
-        return obs
+        rows, dist = nearest(pair_distances(state.pos, self.min_image))
+        return observation([(state.heading, None)], rows, dist,
+                           [(state.pos, self.r_v, True), (state.heading, 1.0, False)], self.r_v, self.min_image)
 
     def global_state(self, state: VicsekState) -> torch.Tensor:
         b = state.pos.shape[0]

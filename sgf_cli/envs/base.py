@@ -181,7 +181,8 @@ def point_mass_step(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """design: Point-mass dynamics: damped double integrator, speed clip, walls that stop the outward velocity."""
     v = (1.0 - damping) * v + (a_max * dt) * a.clamp(-1.0, 1.0)
-    speed2 = (v * v).sum(-1, keepdim=True)
+    v2 = v * v
+    speed2 = v2[..., :1] + v2[..., 1:]  # what .sum(-1, keepdim=True) adds, without a reduction over 2 elements
     v = v * torch.where(speed2 > v_max * v_max, v_max / speed2.clamp_min(1e-30).sqrt(), 1.0)
     p = p + v * dt
     hit_hi, hit_lo = p > half, p < -half

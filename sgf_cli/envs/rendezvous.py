@@ -94,7 +94,8 @@ class Rendezvous(Task):
         n = self.n_agents
         b = dist.shape[-1]
         spread = dist.view(n * n, b).t().contiguous().clamp(max=self.r_c).sum(-1) / (n * (n - 1) * self.r_c)
-        cost = self.action_cost * (a * a).sum(-1).mean(-1)
+        a2 = a * a
+        cost = self.action_cost * (a2[..., 0] + a2[..., 1]).mean(-1)
         reward = (-(spread + cost))[:, None].expand(-1, n)
         return reward, torch.zeros_like(nxt.t, dtype=torch.bool), nxt.t >= self.max_steps
 

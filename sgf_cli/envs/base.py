@@ -200,9 +200,9 @@ def pair_distances(pos: torch.Tensor, offset: Callable[[torch.Tensor], torch.Ten
     dx, dy = x - x[:, None], y - y[:, None]
     if offset is not None:
         dx, dy = offset(dx), offset(dy)
-    d2 = dx * dx
-    d2 += dy * dy
-    return d2.sqrt_()
+    dx *= dx
+    dy *= dy
+    return dx.add_(dy).sqrt_()  # in place: the fewer buffers a step touches, the fewer come cold from memory
 
 
 NETWORK_MIN_ROWS = 2048  # below this many agents in a batch one torch.sort is cheaper than a sorting network
@@ -276,12 +276,11 @@ def nearest(dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     ints = keys.view(torch.int64)
     ints |= (torch.arange(n, device=dist.device)[:, None] + base)[:, None, :]
     if b * n < NETWORK_MIN_ROWS:
-        srt = ints.view(n, n * b).t().sort(dim=-1).values[:, : n - 1].view(n, b, n - 1).transpose(0, 1)
+        srt = ints.view(n, n * b).t().sort(dim=-1).values[:, : n - 1].view(n, b, n - 1).transpose(0, 1).contiguous()
     else:
-        srt = torch.stack(sort_columns(list(ints.view(n, n * b).unbind(0)))[: n - 1]).view(n - 1, n, b)
-        srt = srt.permute(2, 1, 0)
-    srt = srt.contiguous()
-    return srt & ((1 << INDEX_BITS) - 1), srt.view(torch.float64).float()  # widening rounds the index bits away
+        srt = torch.stack([c.view(n, b).t() for c in sort_columns(list(ints.view(n, n * b).unbind(0)))[: n - 1]], -1)
+    d = srt.view(torch.float64).float()  # widening rounds the index bits away
+    return srt.bitwise_and_((1 << INDEX_BITS) - 1), d
 
 
 def nearest_first(dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -93,7 +93,8 @@ class Rendezvous(Task):
     def _outcome(self, nxt: RendezvousState, a: torch.Tensor, dist: torch.Tensor):
         n = self.n_agents
         b = dist.shape[-1]
-        spread = dist.view(n * n, b).t().contiguous().clamp(max=self.r_c).sum(-1) / (n * (n - 1) * self.r_c)
+        rows = torch.empty(b, n * n, dtype=dist.dtype, device=dist.device).copy_(dist.view(n * n, b).t())
+        spread = rows.clamp_(max=self.r_c).sum(-1) / (n * (n - 1) * self.r_c)  # [B, N, N] summed as before
         a2 = a * a
         cost = self.action_cost * (a2[..., 0] + a2[..., 1]).mean(-1)
         reward = (-(spread + cost))[:, None].expand(-1, n)

@@ -297,7 +297,7 @@ def _items(x: torch.Tensor) -> torch.Tensor:
 
 @functools.lru_cache(maxsize=16)
 def _columns(n: int, own: int, device: torch.device) -> torch.Tensor:
-    """Which column of observation's table [2K pairs | 2K pairs | own | K distances] each column of the
+    """Which column of observation's table [K pairs | K pairs | own | K distances] each column of the
     observation [own | K x (pair, pair, distance)] is, K = n - 1 neighbours."""
     k = n - 1
     nb, f = torch.arange(5 * k) // 5, torch.arange(5 * k) % 5
@@ -313,30 +313,24 @@ def observation(own: Sequence[tuple[torch.Tensor, float | None]], rows: torch.Te
     scale (x itself without one); `columns` holds (x [B, N, 2], scale, relative): the neighbour's x,
     less the agent's own and mapped by `offset` where relative, over scale; the distance over dist_scale.
 
-    Each piece is computed whole into a table of one row per agent, and one gather of columns interleaves
-    them: [B, N, N-1, 5] written piece by piece would run loops of 2 elements. The pairs move as single
-    elements of twice the width, so the table's rows have an even length."""
+    Each piece is computed whole, contiguous, the pieces are laid side by side in a table of one row per
+    agent, and one gather of columns interleaves them: [B, N, N-1, 5] written piece by piece would run
+    loops of 2 elements, and writing each piece into its columns of the table would load every row of it
+    once per piece."""
     b, n, k = rows.shape
     width = sum(x.shape[-1] for x, _ in own)
-    table = dist.new_empty(b * n, (5 * k + width + 1) // 2 * 2)
-    for c, (x, scale, relative) in enumerate(columns):
-        out = table[:, 2 * k * c : 2 * k * (c + 1)]
-        got = _items(x).index_select(0, rows.view(-1)).view(x.dtype).view(b * n, 2 * k)
+    pieces = []
+    for x, scale, relative in columns:
+        items = _items(x)
+        got = items.index_select(0, rows.view(-1)).view(x.dtype).view(b * n, 2 * k)
         if relative:
-            got -= _items(x).view(b * n, 1).expand(b * n, k).contiguous().view(x.dtype)
+            got -= items.view(b * n, 1).expand(b * n, k).contiguous().view(x.dtype)
             if offset is not None:
                 got = offset(got)
-        torch.div(got, scale, out=out)
-    w = 4 * k
-    for x, scale in own:
-        out = table[:, w : w + x.shape[-1]].view(b, n, x.shape[-1])
-        if scale is None:
-            out.copy_(x)
-        else:
-            torch.div(x, scale, out=out)
-        w += x.shape[-1]
-    torch.div(dist.view(b * n, k), dist_scale, out=table[:, w : w + k])
-    return table.index_select(1, _columns(n, width, table.device)).view(b, n, width + 5 * k)
+        pieces.append(got.div_(scale))
+    pieces += [(x if scale is None else x / scale).reshape(b * n, -1) for x, scale in own]
+    pieces.append((dist / dist_scale).view(b * n, k))
+    return torch.cat(pieces, 1).index_select(1, _columns(n, width, dist.device)).view(b, n, width + 5 * k)
 
 
 def neighbour_features(count: int, prefix: str = "nb") -> tuple[Feature, ...]:

@@ -187,8 +187,7 @@ def point_mass_step(
     p = p + v * dt
     hit_hi, hit_lo = p > half, p < -half
     p = p.clamp(-half, half)
-    v = torch.where((hit_hi & (v > 0)) | (hit_lo & (v < 0)), 0.0, v)
-    return p, v
+    return p, v.masked_fill_(torch.where(v > 0, hit_hi, hit_lo & (v < 0)), 0.0)
 
 
 def pair_distances(pos: torch.Tensor, offset: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
@@ -255,6 +254,12 @@ def sort_rows(keys: torch.Tensor) -> torch.Tensor:
     return torch.stack(sort_columns(list(keys.t().contiguous().unbind(0))), 1)  # a private copy
 
 
+@functools.lru_cache(maxsize=16)
+def _flat_rows(n: int, b: int, device: torch.device) -> torch.Tensor:
+    """[N, 1, B]: the flat row b*N + j of agent j of world b."""
+    return (torch.arange(n, device=device)[:, None] + n * torch.arange(b, device=device))[:, None, :]
+
+
 def nearest(dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The other agents nearest first from distances [N, N, B] where [j, i, b] is column j of row (b, i)
     (pair_distances, being symmetric, is one): (row [B, N, N-1], the flat index b*N + j of each neighbour
@@ -265,16 +270,15 @@ def nearest(dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     the row goes into those bits, so one sort of unique keys yields both the order and the sorted
     distances. The diagonal (the agent itself) gets an infinite key and sorts last."""
     n, _, b = dist.shape
-    base = n * torch.arange(b, device=dist.device)
     if dist.dtype != torch.float32 or b * n >= 1 << INDEX_BITS:
         rows = dist.permute(2, 1, 0)
         order = rows.masked_fill(torch.eye(n, dtype=torch.bool, device=dist.device), math.inf)
         order = order.argsort(dim=-1, stable=True)[..., : n - 1]
-        return order + base[:, None, None], rows.gather(-1, order)
+        return order + n * torch.arange(b, device=dist.device)[:, None, None], rows.gather(-1, order)
     keys = torch.empty(dist.shape, dtype=torch.float64, device=dist.device).copy_(dist)
     keys.diagonal(0, 0, 1).fill_(math.inf)
     ints = keys.view(torch.int64)
-    ints |= (torch.arange(n, device=dist.device)[:, None] + base)[:, None, :]
+    ints |= _flat_rows(n, b, dist.device)
     if b * n < NETWORK_MIN_ROWS:
         srt = ints.view(n, n * b).t().sort(dim=-1).values[:, : n - 1].view(n, b, n - 1).transpose(0, 1).contiguous()
     else:

@@ -58,7 +58,7 @@ def control_edge(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sens
     mx, my = ex + 0.5 * cx, ey + 0.5 * cy
     # A pursuer on the very spot of c (both clipped into a corner) repeats c's bisector: leave it out.
     active = seen & ~((xx == cx) & (xy == cy))
-    t_lo, t_hi, _ = _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half)
+    t_lo, t_hi, _ = _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half, blocked=False)
     t_hi, t_lo = t_hi[:, 0].clamp(min=0.0), t_lo[:, 0].clamp(max=0.0)  # m lies on the edge; guard rounding
     return torch.cat([cx, cy], dim=1), t_hi - t_lo, -t_lo, seen.any(dim=-1)
 
@@ -84,8 +84,9 @@ def cell_edges(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sense:
     return mid, torch.where(shared, t_hi - t_lo, 0.0), shared
 
 
-def _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half: float):
-    """Where the lines m + t*eta_v ([B, K]) run inside the evader's cell: (t_lo, t_hi, blocked), [B, K].
+def _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half: float, blocked: bool = True):
+    """Where the lines m + t*eta_v ([B, K]) run inside the evader's cell: (t_lo, t_hi, blocked), [B, K]
+    (blocked None unless asked for: the evader's own step never needs it).
 
     The cell is the square |x|, |y| <= half cut by the bisector half-planes n.x <= b against the
     pursuers at offsets (xx, xy) [B, N] from the evader (ex, ey) [B, 1] where `active` ([B, N] or
@@ -103,14 +104,16 @@ def _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half: float):
     t_ratio = room / torch.where(slope.abs() > eps, slope, 1.0)
     t_hi = t_ratio.masked_fill(~(active & (slope > eps)), math.inf).amin(dim=-1)
     t_lo = t_ratio.masked_fill(~(active & (slope < -eps)), -math.inf).amax(dim=-1)
-    blocked = (active & (slope.abs() <= eps) & (room < 0)).any(dim=-1)
-    return t_lo, t_hi, blocked
+    if not blocked:
+        return t_lo, t_hi, None
+    return t_lo, t_hi, (active & (slope.abs() <= eps) & (room < 0)).any(dim=-1)
 
 
 def evader_direction(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sense: float = math.inf):
     """Unit heading of the 'line of control' rule (Zhou et al. 2016), zero with nobody sensed."""
     xi, edge, l, seen = control_edge(evader, pursuers, half, sense)
-    dxi = (xi * xi).sum(-1).sqrt().clamp_min(1e-12)
+    xi2 = xi * xi
+    dxi = (xi2[:, 0] + xi2[:, 1]).sqrt().clamp_min(1e-12)  # the sum over the pair, as .sum(-1) adds it
     eta_h = xi / dxi[:, None]
     eta_v = torch.stack([-eta_h[:, 1], eta_h[:, 0]], -1)
     alpha_h = -0.5 * edge

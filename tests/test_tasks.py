@@ -177,6 +177,70 @@ def test_observation_order_is_nearest_first(task_name):
     assert (d[..., 1:] >= d[..., :-1]).all()
 
 
+def plain_point_mass_step(task, p, v, a):
+    """design: Point-mass dynamics, written the obvious way (a reduction over the pair, two where's)."""
+    v = (1.0 - task.damping) * v + (task.a_max * task.dt) * a.clamp(-1.0, 1.0)
+    speed2 = (v * v).sum(-1, keepdim=True)
+    v = v * torch.where(speed2 > task.v_max * task.v_max, task.v_max / speed2.clamp_min(1e-30).sqrt(), 1.0)
+    p = p + v * task.dt
+    hit_hi, hit_lo = p > task.half, p < -task.half
+    return p.clamp(-task.half, task.half), torch.where((hit_hi & (v > 0)) | (hit_lo & (v < 0)), 0.0, v)
+
+
+def plain_observation(task, state):
+    """design: Observations, written the obvious way: [B, N, N] offsets (row i, column j), a stable argsort
+    of the distances, one gather per feature, the features stacked."""
+    b, n = state.pos.shape[:2]
+    x, y = state.pos[..., 0], state.pos[..., 1]
+    dx, dy = x[:, None, :] - x[:, :, None], y[:, None, :] - y[:, :, None]
+    if task.name == "vicsek":
+        dx, dy = task.min_image(dx), task.min_image(dy)
+    dist = (dx * dx + dy * dy).sqrt()
+    order = dist.masked_fill(torch.eye(n, dtype=torch.bool), math.inf).argsort(dim=-1, stable=True)[..., : n - 1]
+    if task.name == "vicsek":
+        u, v = (h[:, None, :].expand(b, n, n) for h in state.heading.unbind(-1))
+        own, scales = [state.heading], (task.r_v, task.r_v, 1.0, 1.0, task.r_v)
+    else:
+        u, v = (w[:, None, :] - w[:, :, None] for w in state.vel.unbind(-1))
+        own, scales = [state.pos / task.half, state.vel / task.v_max], (task.r_c, task.r_c, task.v_max, task.v_max,
+                                                                          task.r_c)
+    if task.name == "pursuit":
+        e = state.evader_pos[:, None, :] - state.pos
+        own += [e / task.r_o, (state.evader_vel[:, None, :] - state.vel) / task.v_max,
+                e.norm(dim=-1, keepdim=True) / task.r_o]
+    nb = torch.stack([f.gather(2, order) / s for f, s in zip((dx, dy, u, v, dist), scales, strict=True)], -1)
+    return torch.cat([*own, nb.reshape(b, n, -1)], -1)
+
+
+def bits(x: torch.Tensor) -> torch.Tensor:
+    return x.view(torch.int32) if x.dtype == torch.float32 else x
+
+
+@pytest.mark.parametrize(("n", "b"), [(2, 1), (3, 700), (10, 1), (10, 300), (20, 3), (20, 130)])
+def test_batched_step_and_observation_are_the_plain_formulas_bit_for_bit(task_name, n, b):
+    """The batched observation (worlds last, a sorting network once B*N reaches NETWORK_MIN_ROWS, one gather
+    to interleave) and rendezvous' fused step_observe are the plain formulas to the bit (-0.0 included), on
+    states with walls, coincident agents (exact ties), the seam, captures, and on their D4 images."""
+    task = get_task(task_name, n_agents=n)
+    gen = torch.Generator().manual_seed(7 * n + b)
+    state = random_state(task, gen, b)
+    for g in range(task.group.order):
+        s = task.transform_state(state, g)
+        assert torch.equal(bits(task.observe(s)), bits(plain_observation(task, s))), g
+    action = random_actions(task, gen, b)
+    nxt, reward, *_, obs = task.step_observe(state, action)
+    assert torch.equal(bits(obs), bits(plain_observation(task, nxt)))
+    if task_name != "vicsek":
+        pos, vel = plain_point_mass_step(task, state.pos, state.vel, action)
+        assert torch.equal(bits(nxt.pos), bits(pos)) and torch.equal(bits(nxt.vel), bits(vel))
+    if task_name == "rendezvous":
+        a = action.clamp(-1.0, 1.0)
+        dist = (pos[:, None, :, :] - pos[:, :, None, :]).square().sum(-1).sqrt()
+        spread = dist.clamp(max=task.r_c).sum((1, 2)) / (n * (n - 1) * task.r_c)
+        want = (-(spread + task.action_cost * (a * a).sum(-1).mean(-1)))[:, None].expand(-1, n)
+        assert torch.equal(bits(reward), bits(want))
+
+
 # -- scripted policies ------------------------------------------------------------------------
 
 

@@ -6,10 +6,10 @@ with or without obs, original or D4-augmented, written in row groups and checksu
 `transitions=M` is exactly the file's first M source rows with all their images, in order, and `episodes=M`
 exactly the rows of its first M episodes, for every valid M; every invalid M is refused by name.
 
-sort_rows / sorting_network / nearest_first: the network sorts every 0/1 sequence (so, by the 0-1 principle,
-every sequence) for each length up to 16; sort_rows equals torch's sort on both of its paths (a torch sort below
-NETWORK_MIN_ROWS rows, the network above) and is idempotent; nearest_first is the stable argsort of the
-distances with the diagonal left out, ties going to the lower index, on both its float32 and float64 paths.
+sort_columns / sorting_network / nearest_first: the network sorts every 0/1 sequence (so, by the 0-1 principle,
+every sequence) for each length up to 16; sort_columns equals torch's sort of the rows and is idempotent;
+nearest_first is the stable argsort of the distances with the diagonal left out, ties going to the lower index,
+on both its float32 and float64 paths.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from test_data import assert_same
 
 import sgf_cli.data.parquet as parquet
 from sgf_cli.data import DemoMeta, Demos, DemoWriter, augment, augmented_meta, read_demos
-from sgf_cli.envs.base import NETWORK_MIN_ROWS, nearest_first, sort_rows, sorting_network
+from sgf_cli.envs.base import NETWORK_MIN_ROWS, nearest_first, sort_columns, sorting_network
 from sgf_cli.errors import SgfError
 from sgf_cli.symmetry import dihedral
 
@@ -156,9 +156,9 @@ KEY_DTYPES = {"int64": (np.int64, st.integers(-(2**62), 2**62) | st.sampled_from
 
 @props(40)
 @given(st.sampled_from(sorted(KEY_DTYPES)), st.integers(1, 12), st.booleans(), st.data())
-def test_sort_rows_is_torch_sort_on_both_paths(dtype, k, many, data):
-    """Rows sorted ascending, as torch.sort does, below and above NETWORK_MIN_ROWS; sorting twice changes
-    nothing. The generated rows (with repeats, extremes, infinities, -0.0) are tiled past the threshold."""
+def test_sort_columns_is_torch_sort(dtype, k, many, data):
+    """The columns of a table [M, K] sorted across, as torch.sort sorts its rows; sorting twice changes
+    nothing. The generated rows (with repeats, extremes, infinities, -0.0) are tiled to a batch's worth."""
     np_dtype, elems = KEY_DTYPES[dtype]
     rows = data.draw(hnp.arrays(np_dtype, (data.draw(st.integers(1, 8)), k), elements=elems), label="rows")
     keys = torch.from_numpy(rows.copy())
@@ -167,12 +167,15 @@ def test_sort_rows_is_torch_sort_on_both_paths(dtype, k, many, data):
         keys = keys[torch.randperm(len(keys), generator=torch.Generator().manual_seed(k))]
         keys = torch.stack([r[torch.randperm(k, generator=torch.Generator().manual_seed(i))]
                             for i, r in enumerate(keys)]) if k > 1 else keys
-        assert len(keys) >= NETWORK_MIN_ROWS
-    out = sort_rows(keys)
+
+    def network(table: torch.Tensor) -> torch.Tensor:
+        return torch.stack(sort_columns(list(table.t().clone().unbind(0))), 1)
+
+    out = network(keys)
     want = keys.sort(dim=-1).values
     assert out.dtype == keys.dtype and out.shape == keys.shape
     assert torch.equal(out, want)
-    assert torch.equal(sort_rows(out), out)  # idempotent
+    assert torch.equal(network(out), out)  # idempotent
     assert torch.equal(out.sort(dim=-1).values, out)
 
 

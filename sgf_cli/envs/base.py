@@ -204,7 +204,7 @@ def pair_distances(pos: torch.Tensor, offset: Callable[[torch.Tensor], torch.Ten
     return dx.add_(dy).sqrt_()  # in place: the fewer buffers a step touches, the fewer come cold from memory
 
 
-NETWORK_MIN_ROWS = 2048  # below this many agents in a batch one torch.sort is cheaper than a sorting network
+NETWORK_MIN_ROWS = 1024  # below this many agents in a batch one torch.sort is cheaper than the sorting network
 INDEX_BITS = 28  # a float32 widened to float64 has 29 zero low bits; an index below 2**28 rounds away in .float()
 
 
@@ -245,15 +245,6 @@ def sort_columns(cols: list[torch.Tensor]) -> list[torch.Tensor]:
     return cols
 
 
-def sort_rows(keys: torch.Tensor) -> torch.Tensor:
-    """Each row of keys [M, K] sorted ascending. For many short rows a sorting network beats M small
-    sorts; its result is the same."""
-    m, k = keys.shape
-    if m < NETWORK_MIN_ROWS or k < 2:
-        return keys.sort(dim=-1).values
-    return torch.stack(sort_columns(list(keys.t().contiguous().unbind(0))), 1)  # a private copy
-
-
 @functools.lru_cache(maxsize=16)
 def _flat_rows(n: int, b: int, device: torch.device) -> torch.Tensor:
     """[N, 1, B]: the flat row b*N + j of agent j of world b."""
@@ -266,18 +257,17 @@ def nearest(dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     j, and its distance [B, N, N-1]), ties broken by the lower index as a stable sort would. Distances are
     invariant under the group, so the order is too and observe stays equivariant.
 
-    A float32 distance d >= 0 widened to float64 has 29 zero low bits whose int64 pattern orders like d:
+    A finite float32 distance d >= 0 widened to float64 has 29 zero low bits whose int64 pattern orders like d:
     the row goes into those bits, so one sort of unique keys yields both the order and the sorted
-    distances. The diagonal (the agent itself) gets an infinite key and sorts last."""
+    distances. The diagonal (the agent itself) gets the largest key and sorts last."""
     n, _, b = dist.shape
     if dist.dtype != torch.float32 or b * n >= 1 << INDEX_BITS:
         rows = dist.permute(2, 1, 0)
         order = rows.masked_fill(torch.eye(n, dtype=torch.bool, device=dist.device), math.inf)
         order = order.argsort(dim=-1, stable=True)[..., : n - 1]
         return order + n * torch.arange(b, device=dist.device)[:, None, None], rows.gather(-1, order)
-    keys = torch.empty(dist.shape, dtype=torch.float64, device=dist.device).copy_(dist)
-    keys.diagonal(0, 0, 1).fill_(math.inf)
-    ints = keys.view(torch.int64)
+    ints = torch.empty(dist.shape, dtype=torch.float64, device=dist.device).copy_(dist).view(torch.int64)
+    ints.diagonal(0, 0, 1).fill_(torch.iinfo(torch.int64).max)  # above every distance, infinite or NaN
     ints |= _flat_rows(n, b, dist.device)
     if b * n < NETWORK_MIN_ROWS:
         srt = ints.view(n, n * b).t().sort(dim=-1).values[:, : n - 1].view(n, b, n - 1).transpose(0, 1).contiguous()
@@ -352,6 +342,5 @@ def uniform(generator: torch.Generator, shape: tuple[int, ...], half: float) -> 
 
 __all__ = [
     "Layout", "Task", "TaskParamError", "nearest", "nearest_first", "neighbour_features", "observation",
-    "pair_distances", "point_mass_step", "replace_where", "select", "sort_columns", "sort_rows", "sorting_network",
-    "uniform",
+    "pair_distances", "point_mass_step", "replace_where", "select", "sort_columns", "sorting_network", "uniform",
 ]

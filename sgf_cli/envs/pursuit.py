@@ -19,12 +19,12 @@ import torch
 from sgf_cli.envs.base import (
     Task,
     TaskParamError,
-    nearest_first,
+    nearest,
     neighbour_features,
-    pairs,
+    observation,
+    pair_distances,
     point_mass_step,
     uniform,
-    write_neighbours,
 )
 from sgf_cli.symmetry import Feature, Layout, Layouts
 
@@ -58,7 +58,7 @@ def control_edge(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sens
     mx, my = ex + 0.5 * cx, ey + 0.5 * cy
     # A pursuer on the very spot of c (both clipped into a corner) repeats c's bisector: leave it out.
     active = seen & ~((xx == cx) & (xy == cy))
-    t_lo, t_hi, _ = _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half)
+    t_lo, t_hi, _ = _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half, blocked=False)
     t_hi, t_lo = t_hi[:, 0].clamp(min=0.0), t_lo[:, 0].clamp(max=0.0)  # m lies on the edge; guard rounding
     return torch.cat([cx, cy], dim=1), t_hi - t_lo, -t_lo, seen.any(dim=-1)
 
@@ -84,8 +84,9 @@ def cell_edges(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sense:
     return mid, torch.where(shared, t_hi - t_lo, 0.0), shared
 
 
-def _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half: float):
-    """Where the lines m + t*eta_v ([B, K]) run inside the evader's cell: (t_lo, t_hi, blocked), [B, K].
+def _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half: float, blocked: bool = True):
+    """Where the lines m + t*eta_v ([B, K]) run inside the evader's cell: (t_lo, t_hi, blocked), [B, K]
+    (blocked None unless asked for: the evader's own step never needs it).
 
     The cell is the square |x|, |y| <= half cut by the bisector half-planes n.x <= b against the
     pursuers at offsets (xx, xy) [B, N] from the evader (ex, ey) [B, 1] where `active` ([B, N] or
@@ -103,14 +104,16 @@ def _cell_interval(mx, my, vx, vy, xx, xy, ex, ey, active, half: float):
     t_ratio = room / torch.where(slope.abs() > eps, slope, 1.0)
     t_hi = t_ratio.masked_fill(~(active & (slope > eps)), math.inf).amin(dim=-1)
     t_lo = t_ratio.masked_fill(~(active & (slope < -eps)), -math.inf).amax(dim=-1)
-    blocked = (active & (slope.abs() <= eps) & (room < 0)).any(dim=-1)
-    return t_lo, t_hi, blocked
+    if not blocked:
+        return t_lo, t_hi, None
+    return t_lo, t_hi, (active & (slope.abs() <= eps) & (room < 0)).any(dim=-1)
 
 
 def evader_direction(evader: torch.Tensor, pursuers: torch.Tensor, half: float, sense: float = math.inf):
     """Unit heading of the 'line of control' rule (Zhou et al. 2016), zero with nobody sensed."""
     xi, edge, l, seen = control_edge(evader, pursuers, half, sense)
-    dxi = (xi * xi).sum(-1).sqrt().clamp_min(1e-12)
+    xi2 = xi * xi
+    dxi = (xi2[:, 0] + xi2[:, 1]).sqrt().clamp_min(1e-12)  # the sum over the pair, as .sum(-1) adds it
     eta_h = xi / dxi[:, None]
     eta_v = torch.stack([-eta_h[:, 1], eta_h[:, 0]], -1)
     alpha_h = -0.5 * edge
@@ -191,21 +194,11 @@ class Pursuit(Task):
         return PursuitState(pos, vel, ev, ev_vel, t), reward, terminated, truncated
 
     def observe(self, state: PursuitState) -> torch.Tensor:
-        b, n = state.pos.shape[:2]
-        geometry = pairs(state.pos)
-        order, dist = nearest_first(geometry.dist)
-        obs = torch.empty(b, n, 9 + 5 * (n - 1), dtype=state.pos.dtype, device=state.pos.device)
+        rows, dist = nearest(pair_distances(state.pos))
         e_rel = state.evader_pos[:, None, :] - state.pos
-        torch.div(state.pos, self.half, out=obs[..., 0:2])
-        torch.div(state.vel, self.v_max, out=obs[..., 2:4])
-        torch.div(e_rel, self.r_o, out=obs[..., 4:6])
-        torch.div(state.evader_vel[:, None, :] - state.vel, self.v_max, out=obs[..., 6:8])
-        torch.div(e_rel.norm(dim=-1, keepdim=True), self.r_o, out=obs[..., 8:9])
-        vx, vy = state.vel[..., 0], state.vel[..., 1]
-        write_neighbours(obs[..., 9:], order, [
-            (geometry.dx, self.r_c), (geometry.dy, self.r_c), (vx[:, None, :] - vx[:, :, None], self.v_max),
-            (vy[:, None, :] - vy[:, :, None], self.v_max), (dist, self.r_c)])
-        return obs
+        own = [(state.pos, self.half), (state.vel, self.v_max), (e_rel, self.r_o),
+               (state.evader_vel[:, None, :] - state.vel, self.v_max), (e_rel.norm(dim=-1, keepdim=True), self.r_o)]
+        return observation(own, rows, dist, [(state.pos, self.r_c, True), (state.vel, self.v_max, True)], self.r_c)
 
     def global_state(self, state: PursuitState) -> torch.Tensor:
         b = state.pos.shape[0]

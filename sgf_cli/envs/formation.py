@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from sgf_cli.envs.base import Pairs, TaskParamError, pairs
+from sgf_cli.envs.base import TaskParamError
 from sgf_cli.envs.rendezvous import Rendezvous, RendezvousState
 
 
@@ -39,10 +39,11 @@ class Formation(Rendezvous):
         """The chord between ring neighbours when N agents spread evenly on the ring."""
         return 2.0 * self.radius * math.sin(math.pi / self.n_agents)
 
-    def _outcome(self, nxt: RendezvousState, a: torch.Tensor, geometry: Pairs):
+    def _outcome(self, nxt: RendezvousState, a: torch.Tensor, dist: torch.Tensor):
+        """dist: [N, N, B] (base.pair_distances)."""
         n = self.n_agents
         off_ring = (_norm(nxt.pos) - self.radius).abs().mean(-1) / self.radius
-        crowding = ((1.0 - geometry.dist / self.spacing).clamp(min=0.0).sum((1, 2)) - n) / (n * (n - 1))  # less i = j
+        crowding = ((1.0 - dist / self.spacing).clamp(min=0.0).sum((0, 1)) - n) / (n * (n - 1))  # less i = j
         cost = self.action_cost * (a * a).sum(-1).mean(-1)
         reward = (-(off_ring + crowding + cost))[:, None].expand(-1, n)
         return reward, torch.zeros_like(nxt.t, dtype=torch.bool), nxt.t >= self.max_steps
@@ -52,7 +53,8 @@ class Formation(Rendezvous):
         push away from each agent closer than the spacing, growing to 2 as they meet."""
         r = _norm(state.pos)[..., None]
         to_ring = torch.where(r > 0, state.pos * (self.radius / r.clamp_min(1e-9) - 1.0), 0.0)
-        g = pairs(state.pos)
-        push = (1.0 - g.dist / self.spacing).clamp(min=0.0) / g.dist.clamp_min(1e-9)  # times (p_j - p_i): 0 for j = i
-        away = -torch.stack([(push * g.dx).sum(-1), (push * g.dy).sum(-1)], -1)
+        d = state.pos[:, None, :, :] - state.pos[:, :, None, :]  # [B, i, j, 2]: p_j - p_i
+        dist = _norm(d)
+        push = (1.0 - dist / self.spacing).clamp(min=0.0) / dist.clamp_min(1e-9)  # times (p_j - p_i): 0 for j = i
+        away = -(push[..., None] * d).sum(2)
         return (0.5 * to_ring - 0.2 * state.vel + 2.0 * away).clamp(-1.0, 1.0)

@@ -45,6 +45,7 @@ stages:
       - stages/train_expert.py
       - stages/policies.py
       - stages/tracking.py
+      - stages/runs.py
       - sgf_cli/marl
       - sgf_cli/envs
       - sgf_cli/symmetry
@@ -122,6 +123,7 @@ stages:
       - stages/grid.py
       - stages/train.py
       - stages/tracking.py
+      - stages/runs.py
       - stages/evaluate.py
       - stages/policies.py
       - stages/render.py
@@ -188,6 +190,7 @@ stages:
       - data/grid/teams/${task.name}-n${task.n_agents}/demos_aug.parquet
       - stages/train.py
       - stages/tracking.py
+      - stages/runs.py
       - sgf_cli/irl
       - sgf_cli/marl
       - sgf_cli/data

@@ -35,6 +35,7 @@ from sgf_cli.marl.bc import BcConfig, behaviour_clone
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.marl.policy import GaussianActor, read_torch_file, save_policy, write_torch_file
 from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_metrics
+from stages.runs import CHECKPOINT, check_resumable, checkpoint_to_resume
 from stages.tracking import Tracker, curve, final_return, plot_curves
 
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
@@ -174,13 +175,9 @@ def _train(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, resume: 
     identity = _identity(task, cfg)
     assert s.adv is not None
     trainer = AdversarialTrainer(task, expert, s.mappo, s.adv, seed=cfg.seed, device=s.device)
-    ckpt = work / "checkpoint.pt"
+    ckpt = work / CHECKPOINT
     if resume:
-        if not ckpt.is_file() and (out / "checkpoint.pt").is_file():  # a finished run, asked for more rounds
-            shutil.rmtree(work, ignore_errors=True)
-            shutil.copytree(out, work)
-        if not ckpt.is_file():
-            raise SgfError(f"resume: no checkpoint at {ckpt} (nothing to resume; run without --resume)")
+        ckpt = checkpoint_to_resume(out, work)
         state = read_torch_file(ckpt, "resume")
         if state.get("identity") != identity:
             raise SgfError(f"resume: {ckpt} belongs to another run ({state.get('identity')}), not {identity}")
@@ -236,11 +233,7 @@ def _check_resumable(state: dict, cfg: TrainConfig, demos_info: dict, ckpt: Path
     if saved is not None and saved != demos_info["sha256"]:
         raise SgfError(f"resume: {demos_info['path']} changed since {ckpt} was written (sha256 "
                        f"{demos_info['sha256'][:12]}, the checkpoint's {saved[:12]})")
-    before, now = state.get("config") or {}, asdict(cfg)
-    for key in sorted(now):
-        if key not in RESUMABLE and key in before and before[key] != now[key]:
-            raise SgfError(f"resume: train.{key} is {now[key]!r}, the checkpoint's {before[key]!r} (only "
-                           f"{', '.join(sorted(RESUMABLE))} may change on --resume)")
+    check_resumable("train", state.get("config") or {}, asdict(cfg), RESUMABLE)
 
 
 def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out: Path, identity: dict,

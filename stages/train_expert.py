@@ -38,6 +38,7 @@ from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from sgf_cli.marl.pretrain import ImitationConfig, imitate
 from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_json, write_metrics
 from stages.policies import SCRIPTED_KIND
+from stages.runs import check_resumable, checkpoint_to_resume
 from stages.tracking import Tracker
 
 CHECKPOINT_FORMAT = "sgf-train-expert/1"
@@ -103,8 +104,6 @@ def _train(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path, res
     work = partial_dir(out)
     if resume:
         trainer, source, warm = _resume(task, cfg, mcfg, out, work)
-        if source.parent != work:  # extending a finished run: start a fresh working folder from it
-            shutil.rmtree(work, ignore_errors=True)
         logger.info("resuming from %s at iteration %d", source, trainer.iteration)
     else:
         if work.exists():
@@ -157,10 +156,7 @@ def _warm_start(trainer: Mappo, task: Task, cfg: TrainExpertConfig, law: str) ->
 
 def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path,
             work: Path) -> tuple[Mappo, Path, dict]:
-    candidates = [work / "checkpoint.pt", out / "checkpoint.pt"]
-    source = next((c for c in candidates if c.is_file()), None)
-    if source is None:
-        raise SgfError(f"resume: no checkpoint to resume in {out} (looked for {candidates[0]} and {candidates[1]})")
+    source = checkpoint_to_resume(out, work)
     ckpt = read_torch_file(source, "resume")
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT or not isinstance(ckpt.get("trainer"),
                                                                                                 dict):
@@ -171,10 +167,7 @@ def _resume(task: Task, cfg: TrainExpertConfig, mcfg: MappoConfig, out: Path,
         if saved_task.get(key) != mine.get(key):
             raise SgfError(f"resume: task.{key} is {mine.get(key)!r}, the checkpoint's {saved_task.get(key)!r}")
     saved_cfg = {**dataclasses.asdict(TrainExpertConfig()), **ckpt.get("train_expert", {})}  # older: defaults
-    now = dataclasses.asdict(cfg)
-    for key in sorted(now):
-        if key not in RESUMABLE and saved_cfg.get(key) != now[key]:
-            raise SgfError(f"resume: train_expert.{key} is {now[key]!r}, the checkpoint's {saved_cfg.get(key)!r}")
+    check_resumable("train_expert", saved_cfg, dataclasses.asdict(cfg), RESUMABLE)
     try:
         trainer = Mappo.from_state_dict(task, ckpt["trainer"], torch_device("train_expert.device", cfg.device))
     except (KeyError, ValueError, RuntimeError, TypeError) as e:

@@ -445,6 +445,15 @@ class StudyConfig(Section):
                 raise SgfError(f"study.sets.{task}: expected a list of section.key=value, got {sets!r}")
             parse_sets(sets)
 
+    @property
+    def extra_seeds(self) -> list[int]:
+        """The seeds confirm_seeds adds to `seeds` at each task's confirmatory M."""
+        return [s for s in self.confirm_seeds if s not in self.seeds]
+
+    def has_seed(self, task: str, demos: int, seed: int) -> bool:
+        """Whether the study has a cell of this seed at (task, M): the rule study_cells expands by."""
+        return seed in self.seeds or (demos == self.confirm.get(task) and seed in self.extra_seeds)
+
 
 @dataclass(frozen=True)
 class ReportConfig(Section):

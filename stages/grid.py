@@ -180,9 +180,9 @@ def study_cells(study: StudyConfig) -> list[Cell]:
         sets = tuple(study.sets.get(t, ()))
         cells += _product(study.root, [t], study.agents, study.demos[t], study.algos, study.variants, study.seeds,
                           sets)
-        more = [s for s in study.confirm_seeds if s not in study.seeds]
-        if m in study.demos[t] and more:
-            cells += _product(study.root, [t], study.agents, [m], study.algos, study.variants, more, sets)
+        if m in study.demos[t] and study.extra_seeds:
+            cells += _product(study.root, [t], study.agents, [m], study.algos, study.variants, study.extra_seeds,
+                              sets)
     return [replace(c, retrain=True) if retrains(study, c) else c for c in cells]
 
 

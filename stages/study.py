@@ -80,14 +80,11 @@ def run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool = False) ->
         return _run(cfg, inputs, Path(out), force)
 
 
-def _seeded(cfg: StudyConfig, m: dict[str, Any]) -> bool:
-    return m["seed"] in cfg.seeds or (m["seed"] in cfg.confirm_seeds and m["demos"] == cfg.confirm.get(m["task"]))
-
-
 def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[str, Any]:
     runs, _ = find_metrics(inputs)
-    runs = [m for m in runs if m["task"] in cfg.tasks and m["n_agents"] in cfg.agents and _seeded(cfg, m)
-            and m["demos"] in cfg.demos.get(m["task"], []) and m["algo"] in cfg.algos and m["variant"] in cfg.variants]
+    runs = [m for m in runs if m["task"] in cfg.tasks and m["n_agents"] in cfg.agents
+            and cfg.has_seed(m["task"], m["demos"], m["seed"]) and m["demos"] in cfg.demos.get(m["task"], [])
+            and m["algo"] in cfg.algos and m["variant"] in cfg.variants]
     if not runs:
         raise SgfError(f"study: no cells of tasks {cfg.tasks} at N = {cfg.agents} under "
                        f"{', '.join(map(str, inputs))} (run `sgf sweep --study` first)")

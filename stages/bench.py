@@ -118,13 +118,14 @@ def run_envs(tasks: Sequence[str], agents: Sequence[int], batches: Sequence[int]
     if threads is not None:
         torch.set_num_threads(threads)
     kept = keep_freed_memory() if keep_memory else False
-    cells = len(tasks) * len(agents) * len(batches) * (2 if peers else 1)
-    with progress(total=cells, desc="bench envs", unit="row", leave=False) as bar:
+    sizes = [(n, b) for n in agents for b in batches]
+    with progress(total=len(tasks) * len(sizes) + (len(sizes) if peers else 0), desc="bench envs", unit="row",
+                  leave=False) as bar:
         rows = bench_envs(tasks, agents, batches, seconds, progress=lambda _: bar.update(), clock=clock)
         peer_rows = []
-        for n, b in ((n, b) for n in agents for b in batches if peers):
+        for n, b in sizes if peers else []:
             peer_rows.append(peer_speed(n, b, seconds, clock=clock))
-            bar.update(len(tasks))
+            bar.update()
     per = "wall-clock second" if clock == "wall" else "CPU second of this process"
     typer.echo(f"agent-steps per {per}; torch {torch.__version__} with {torch.get_num_threads()} threads, numpy "
                f"{np.__version__} one world at a time; best of 3 rounds of {seconds / 3:.2f} s; glibc keeps freed "

@@ -38,7 +38,7 @@ from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from sgf_cli.marl.pretrain import ImitationConfig, imitate
 from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_json, write_metrics
 from stages.policies import SCRIPTED_KIND
-from stages.runs import check_resumable, checkpoint_to_resume
+from stages.runs import CHECKPOINT, check_resumable, checkpoint_to_resume
 from stages.tracking import Tracker
 
 CHECKPOINT_FORMAT = "sgf-train-expert/1"
@@ -203,7 +203,7 @@ def _loop(trainer: Mappo, cfg: TrainExpertConfig, work: Path, live: Tracker, war
 def _save_checkpoint(trainer: Mappo, cfg: TrainExpertConfig, work: Path, warm: dict) -> None:
     """checkpoint.pt: {"format", "task", "train_expert": the config, "warm_start": its fit,
     "trainer": Mappo.state_dict()}."""
-    with atomic_file(work / "checkpoint.pt") as tmp:
+    with atomic_file(work / CHECKPOINT) as tmp:
         write_torch_file({"format": CHECKPOINT_FORMAT, "task": {"name": trainer.task.name, **trainer.task.params()},
                     "train_expert": dataclasses.asdict(cfg), "warm_start": dict(warm),
                     "trainer": trainer.state_dict()}, tmp)

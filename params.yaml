@@ -204,7 +204,7 @@ study:
     rendezvous: [10, 30, 100, 300, 1000]
     vicsek: [10, 30, 100, 300, 1000]
     pursuit: [100, 300, 1000, 2000]
-  algos: [ma-airl, bc]                # bc: behaviour cloning on the same demos, the reference
+  algos: [ma-airl, ma-gail, bc]       # bc: behaviour cloning on the same demos, the reference
   variants: [none, normal, sad]
   seeds: [0, 1, 2, 3, 4]
   confirm:                            # per task, the confirmatory M where the claims are tested, chosen on its pilot

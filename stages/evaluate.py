@@ -11,23 +11,25 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 import typer
 
 from sgf_cli.config import EvaluateConfig, TaskConfig, make_task
-from sgf_cli.data import collect
-from sgf_cli.envs import task_from_params
-from sgf_cli.envs.rollout import random_policy, rollout
+from sgf_cli.envs import Task, task_from_params
+from sgf_cli.envs.rollout import Policy, random_policy, rollout
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation.figures import plot_landscape, plot_returns
-from sgf_cli.evaluation.reward import Correlation, correlation, reward_landscape
-from sgf_cli.irl.batch import TransitionBatch
+from sgf_cli.evaluation.reward import Landscape, RewardRecovery, recover_reward
 from sgf_cli.irl.discriminator import disc_from_payload
 from sgf_cli.marl.mappo import actor_policy
 from sgf_cli.marl.policy import load_policy_file, read_torch_file
 from stages.io import atomic_dir, claim, write_metrics
 from stages.policies import check_task, is_builtin, load_policy
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 
 def run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: str | Path, out: str | Path,
@@ -100,33 +102,47 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
     from sgf_cli.logs import progress
 
     bar = progress(total=5, desc=f"evaluate {model}", unit="phase", leave=False)  # on stderr, gone when done
+    scores = _returns(task, {"learned": learned_pol, "expert": expert_pol, "random": rand_pol}, cfg, bar)
+    bar.set_postfix_str("reward recovery")
+    s2 = cfg.seed + 1000
+    rec = recover_reward(disc, task, load_policy(expert_spec, task, seed=s2), rand_pol, learned_pol,
+                         cfg.recovery_episodes, s2)
+    metrics = _metrics(task, cfg, info, expert_spec, scores, rec)
+    label = f"{info.get('algo')} {info.get('variant')} M={info.get('demos')}"
+    bar.update(1)
+    bar.set_postfix_str("figures" + (" and clip" if cfg.clip else ""))
+    with atomic_dir(out, force=force) as tmp:
+        write_metrics(tmp, metrics)
+        _figures(tmp, task, scores, rec.landscape, label, cfg.episodes)
+        if cfg.clip:
+            _clip(tmp / "clip.gif", task, expert_spec, learned_pol, info, cfg)
+    bar.update(1)
+    bar.close()
+    _echo(task, label, scores, metrics["normalized_score"], rec, out)
+    return metrics
+
+
+def _returns(task: Task, policies: dict[str, Policy], cfg: EvaluateConfig, bar: tqdm) -> dict[str, dict]:
+    """Each policy's true-return summary over the same evaluation episodes, a phase of the bar each."""
     scores = {}
-    for name, pol in (("learned", learned_pol), ("expert", expert_pol), ("random", rand_pol)):
+    for name, pol in policies.items():
         bar.set_postfix_str(f"{cfg.episodes} episodes of the {name} policy")
         scores[name] = rollout(task, pol, cfg.episodes, cfg.seed).summary()
         bar.update(1)
+    return scores
+
+
+def _normalized_score(scores: dict[str, dict]) -> float:
+    """The learned policy's return on the scale random 0, expert 1 (NaN where the two do not differ)."""
+    learned, expert, rand = (scores[k]["return_mean"] for k in ("learned", "expert", "random"))
+    gap = expert - rand
+    return (learned - rand) / gap if abs(gap) > 1e-9 else math.nan
+
+
+def _metrics(task: Task, cfg: EvaluateConfig, info: dict, expert_spec: str, scores: dict[str, dict],
+             rec: RewardRecovery) -> dict:
     learned, expert, rand = scores["learned"], scores["expert"], scores["random"]
-    bar.set_postfix_str("reward recovery")
-    gap = expert["return_mean"] - rand["return_mean"]
-    score = (learned["return_mean"] - rand["return_mean"]) / gap if abs(gap) > 1e-9 else math.nan
-
-    # Reward recovery on held-out transitions: fresh expert episodes, and non-expert ones (random and learned).
-    k, s2 = cfg.recovery_episodes, cfg.seed + 1000
-    ex_demos, _ = collect(task, load_policy(expert_spec, task, seed=s2), k, s2, {})
-    ot_demos = [collect(task, p, k, s2 + i + 1, {})[0] for i, p in enumerate((rand_pol, learned_pol))]
-    ex_true, ot_true = ex_demos.reward, torch.cat([d.reward for d in ot_demos])
-    levels = dict.fromkeys(("expert", "random", "policy"), math.nan)
-    if disc is None:
-        c_ex = c_ot = both = Correlation(math.nan, math.nan, 0)
-    else:
-        with torch.no_grad():
-            r_ex = disc.recovered_reward(TransitionBatch.from_demos(ex_demos, task))
-            r_rand, r_pol = (disc.recovered_reward(TransitionBatch.from_demos(d, task)) for d in ot_demos)
-        r_ot = torch.cat([r_rand, r_pol])
-        c_ex, c_ot = correlation(r_ex, ex_true), correlation(r_ot, ot_true)
-        both = correlation(torch.cat([r_ex, r_ot]), torch.cat([ex_true, ot_true]))
-        levels = {"expert": float(r_ex.mean()), "random": float(r_rand.mean()), "policy": float(r_pol.mean())}
-
+    c_ex, c_ot, both = rec.expert, rec.other, rec.all
     metrics = {
         "task": task.name, "n_agents": task.n_agents, "algo": info.get("algo"), "variant": info.get("variant"),
         "demos": info.get("demos"), "demo_unit": info.get("demo_unit"), "seed": info.get("seed"),
@@ -135,40 +151,34 @@ def _run(task_cfg: TaskConfig | None, cfg: EvaluateConfig, model: Path, out: Pat
         "return_mean": learned["return_mean"], "return_std": learned["return_std"],
         "expert_return": expert["return_mean"], "expert_return_std": expert["return_std"],
         "random_return": rand["return_mean"], "random_return_std": rand["return_std"],
-        "normalized_score": score,
+        "normalized_score": _normalized_score(scores),
         "reward_pearson_expert": c_ex.pearson, "reward_spearman_expert": c_ex.spearman,
         "reward_pearson_other": c_ot.pearson, "reward_spearman_other": c_ot.spearman,
         "reward_pearson_all": both.pearson, "reward_spearman_all": both.spearman,
         # The learned reward per agent-step on each policy's transitions: a policy trained on it (sgf retrain)
         # that beats the expert here but not on the true return found a flaw in the reward; one below the
         # expert here too did not optimise it.
-        **{f"learned_reward_{k}": v for k, v in levels.items()},
+        **{f"learned_reward_{k}": v for k, v in rec.levels.items()},
     }
     if task.termination:  # e.g. capture_rate: the share of episodes that ended so
         term = task.termination
         metrics.update({f"{term}_rate": learned["terminated_rate"], f"expert_{term}_rate": expert["terminated_rate"],
                         f"random_{term}_rate": rand["terminated_rate"]})
+    return metrics
 
-    # The paper's reward landscape: one agent's learned reward over its actions, at a held-out expert state.
-    row = int(min(len(ex_demos) - 1, 10))  # early in an episode, while the agents are still apart
-    state = task.state_from_vector(ex_demos.state[row : row + 1], ex_demos.step[row : row + 1].long())
-    landscape = None if disc is None else reward_landscape(disc, task, state, 0, ex_demos.action[row : row + 1].clone())
-    label = f"{info.get('algo')} {info.get('variant')} M={info.get('demos')}"
-    bar.update(1)
-    bar.set_postfix_str("figures" + (" and clip" if cfg.clip else ""))
-    with atomic_dir(out, force=force) as tmp:
-        write_metrics(tmp, metrics)
-        if landscape is not None:
-            plot_landscape(tmp / "reward_landscape.png", *landscape, ex_demos.action[row, 0].numpy(),
-                           state, task, f"learned reward of agent 0 ({label})")
-        plot_returns(tmp / "returns.png", {"learned": learned, "expert": expert, "random": rand},
-                     f"{task.name} N={task.n_agents}: true return over {cfg.episodes} episodes")
-        if cfg.clip:
-            _clip(tmp / "clip.gif", task, expert_spec, learned_pol, info, cfg)
-    bar.update(1)
-    bar.close()
+
+def _figures(folder: Path, task: Task, scores: dict[str, dict], landscape: Landscape | None, label: str,
+             episodes: int) -> None:
+    if landscape is not None:
+        plot_landscape(folder / "reward_landscape.png", landscape.axis, landscape.reward, landscape.expert_action,
+                       landscape.state, task, f"learned reward of agent 0 ({label})")
+    plot_returns(folder / "returns.png", scores, f"{task.name} N={task.n_agents}: true return over {episodes} episodes")
+
+
+def _echo(task: Task, label: str, scores: dict[str, dict], score: float, rec: RewardRecovery, out: Path) -> None:
+    learned, expert, rand = scores["learned"], scores["expert"], scores["random"]
+    c_ex, c_ot = rec.expert, rec.other
     typer.echo(f"{task.name} N={task.n_agents} {label}: return {learned['return_mean']:.2f} ± "
                f"{learned['return_std']:.2f} (expert {expert['return_mean']:.2f}, random {rand['return_mean']:.2f}); "
                f"normalised score {score:.3f}; reward corr. expert {c_ex.pearson:.2f}/{c_ex.spearman:.2f}, "
                f"other {c_ot.pearson:.2f}/{c_ot.spearman:.2f} (Pearson/Spearman) -> {out}")
-    return metrics

@@ -7,8 +7,10 @@ from __future__ import annotations
 import csv
 import importlib.util
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -231,75 +233,100 @@ def run_deploy(robots: int = 20, rate: float = 20.0, seconds: float = 10.0, poli
     """Per-tick cost of the control loop for `robots` rendezvous robots: sensing, observe, the policy on
     onnxruntime, the safety filter and kinematic map, publishing; on the sim backend (publishing is a
     call into the simulator) or through a stand-in over roslibpy (publishing is JSON over the socket)."""
+    from sgf_cli.bench.deploy import phase_table
+    from sgf_cli.deploy.metrics import run_metrics
+
+    if backend not in ("sim", "standin"):
+        raise SgfError(f"bench deploy: --backend sim | standin, got {backend!r}")
+    decide, task = _bench_policy(policy, robots)
+    ctl, result = _bench_loop(robots, rate, seconds, backend, decide, task)
+    if not len(result.log):
+        raise SgfError(f"bench deploy: the loop did not run ({result.reason})")
+    table = phase_table(result.log.rows)
+    res = {"robots": robots, "rate_hz": rate, "period_ms": 1000.0 / rate, "ticks": len(result.log),
+           "backend": backend, "policy": policy, "phases_ms": table, "completed": result.completed,
+           "reason": result.reason, "late_ticks": run_metrics(ctl, result)["late_ticks"]}
+    _print_deploy(res, task)
+    if out is not None:
+        write_json(out, res)
+    return res
+
+
+def _bench_policy(policy: str, robots: int) -> tuple[Any, dict]:
+    """(decide, task params) for --policy; 'mlp' is an untrained 2x64 actor: the cost is the network's, not what
+    it learned."""
+    from sgf_cli.config import TaskConfig
+    from stages.deploy import policy_for
+
+    if policy != "mlp":
+        decide, task, _ = policy_for(policy, TaskConfig(name="rendezvous", n_agents=robots), 0)
+        return decide, task
+    from sgf_cli.deploy.export import export_policy
+    from sgf_cli.deploy.runner import OnnxPolicy
+    from sgf_cli.envs import get_task
+    from sgf_cli.marl.policy import GaussianActor
+
+    task_obj = get_task("rendezvous", n_agents=robots)
+    onnx, spec = export_policy(GaussianActor(task_obj.obs_dim, 2, (64, 64)), task_obj, "bench", pairs=2)
+    runner = OnnxPolicy(onnx, spec)  # export_policy has verified it
+    return (lambda vec, obs: runner(obs)), {"name": "rendezvous", **task_obj.params()}
+
+
+def _bench_loop(robots: int, rate: float, seconds: float, backend: str, decide: Any, task: dict) -> tuple[Any, Any]:
+    """(controller, result) of one run on the bench arena."""
+    from sgf_cli.bench.deploy import bench_arena
+    from sgf_cli.config import DeployConfig
+    from sgf_cli.deploy.fleet_config import from_dict
+    from sgf_cli.deploy.loop import Controller
+    from sgf_cli.deploy.preflight import DeployOptions
+    from stages.deploy import make_backend
+
+    arena = bench_arena(robots, rate)
+    fleet = from_dict(arena, robots=robots)
+    with _standin(robots, arena) if backend == "standin" else nullcontext(None) as url:
+        cfg = DeployConfig(backend="sim") if url is None else DeployConfig(backend="rosbridge", url=url)
+        be = make_backend(cfg, fleet, task, ())
+        ctl = Controller(task, fleet, be, decide, DeployOptions(duration=seconds, heading_test=False))
+        be.connect(10.0)
+        result = ctl.execute()
+        be.close()
+    return ctl, result
+
+
+@contextmanager
+def _standin(robots: int, arena: dict) -> Iterator[str]:
+    """`sgf standin` on the arena in a child process, for as long as the block runs; yields its URL."""
     import os
     import subprocess
     import tempfile
 
     import yaml
 
-    from sgf_cli.bench.deploy import LABELS, bench_arena, phase_table
-    from sgf_cli.config import DeployConfig, TaskConfig
-    from sgf_cli.deploy.fleet_config import from_dict
-    from sgf_cli.deploy.loop import Controller
-    from sgf_cli.deploy.metrics import run_metrics
-    from sgf_cli.deploy.preflight import DeployOptions
-    from sgf_cli.envs import get_task
-    from stages.deploy import make_backend, policy_for
-
-    if backend not in ("sim", "standin"):
-        raise SgfError(f"bench deploy: --backend sim | standin, got {backend!r}")
-    if policy == "mlp":  # an untrained 2x64 actor: the cost is the network's, not what it learned
-        from sgf_cli.deploy.export import export_policy
-        from sgf_cli.deploy.runner import OnnxPolicy
-        from sgf_cli.marl.policy import GaussianActor
-
-        task_obj = get_task("rendezvous", n_agents=robots)
-        task = {"name": "rendezvous", **task_obj.params()}
-        onnx, spec = export_policy(GaussianActor(task_obj.obs_dim, 2, (64, 64)), task_obj, "bench", pairs=2)
-        runner = OnnxPolicy(onnx, spec)  # export_policy has verified it
-        decide = lambda vec, obs: runner(obs)  # noqa: E731
-    else:
-        decide, task, _ = policy_for(policy, TaskConfig(name="rendezvous", n_agents=robots), 0)
-    arena = bench_arena(robots, rate)
-    fleet = from_dict(arena, robots=robots)
-    proc = None
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+        yaml.safe_dump(arena, f)
+    proc = subprocess.Popen([sys.executable, "-m", "sgf_cli.cli", "standin", "--robots", str(robots),
+                             "--config", f.name, "--port", "0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
     try:
-        if backend == "standin":
-            with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
-                yaml.safe_dump(arena, f)
-            proc = subprocess.Popen([sys.executable, "-m", "sgf_cli.cli", "standin", "--robots", str(robots),
-                                     "--config", f.name, "--port", "0"], stdout=subprocess.PIPE,
-                                    stderr=subprocess.DEVNULL, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-            line = proc.stdout.readline() if proc.stdout else ""
-            os.unlink(f.name)
-            if not line.strip().isdigit():
-                raise SgfError("bench deploy: the stand-in did not start")
-            be = make_backend(DeployConfig(backend="rosbridge", url=f"ws://127.0.0.1:{int(line)}"), fleet, task, ())
-        else:
-            be = make_backend(DeployConfig(backend="sim"), fleet, task, ())
-        ctl = Controller(task, fleet, be, decide, DeployOptions(duration=seconds, heading_test=False))
-        be.connect(10.0)
-        result = ctl.execute()
-        be.close()
+        line = proc.stdout.readline() if proc.stdout else ""
+        os.unlink(f.name)
+        if not line.strip().isdigit():
+            raise SgfError("bench deploy: the stand-in did not start")
+        yield f"ws://127.0.0.1:{int(line)}"
     finally:
-        if proc is not None:
-            proc.terminate()
-            proc.wait(10)
-    if not len(result.log):
-        raise SgfError(f"bench deploy: the loop did not run ({result.reason})")
-    period_ms = 1000.0 / rate
-    table = phase_table(result.log.rows)
-    res = {"robots": robots, "rate_hz": rate, "period_ms": period_ms, "ticks": len(result.log), "backend": backend,
-           "policy": policy, "phases_ms": table, "completed": result.completed, "reason": result.reason,
-           "late_ticks": run_metrics(ctl, result)["late_ticks"]}
-    typer.echo(f"deploy loop, {robots} robots at {rate:g} Hz ({period_ms:.0f} ms period), {backend} backend, "
-               f"policy {policy}, {len(result.log)} ticks")
+        proc.terminate()
+        proc.wait(10)
+
+
+def _print_deploy(res: dict, task: dict) -> None:
+    from sgf_cli.bench.deploy import LABELS
+
+    rate, period_ms, table = res["rate_hz"], res["period_ms"], res["phases_ms"]
+    typer.echo(f"deploy loop, {res['robots']} robots at {rate:g} Hz ({period_ms:.0f} ms period), {res['backend']} "
+               f"backend, policy {res['policy']}, {res['ticks']} ticks")
     typer.echo(f"{'phase':<22} {'mean ms':>8} {'p50':>8} {'p99':>8} {'max':>8}")
     for ph, st in table.items():
         typer.echo(f"{LABELS[ph]:<22} {st['mean']:>8.3f} {st['p50']:>8.3f} {st['p99']:>8.3f} {st['max']:>8.3f}")
     typer.echo(f"* on the ticks that run the policy (every {round(rate * task['dt'])} ticks at dt = {task['dt']:g} s)")
     typer.echo(f"compute per tick: {100 * table['t_compute']['mean'] / period_ms:.1f}% of the period on average, "
                f"{100 * table['t_compute']['p99'] / period_ms:.1f}% at p99; late ticks {res['late_ticks']}")
-    if out is not None:
-        write_json(out, res)
-    return res

@@ -125,64 +125,83 @@ class FleetView:
         return self._nudge(robots)
 
     def _nudge(self, robots: list[int]) -> list[dict]:
-        opts, lim = self.options, self.config.limits
-        dist = opts.nudge_speed * opts.nudge_time
+        dist = self.options.nudge_speed * self.options.nudge_time
         s0 = self.sense()
-        fence = self.config.half - lim.margin
         test: list[int] = []
         out: list[dict[str, Any]] = []
         for i in robots:
-            u = np.array([math.cos(s0.theta[i]), math.sin(s0.theta[i])])
-            others = np.delete(s0.q, i, axis=0)
-            gap = np.linalg.norm(others - s0.q[i], axis=-1).min() if len(others) else np.inf
-            ahead = s0.q[i] + u * (dist + 0.05)
-            behind = s0.q[i] - u * (dist + 0.05)  # a flipped yaw moves it this way
-            if gap < lim.min_separation + dist or (np.abs(ahead) > fence).any() or (np.abs(behind) > fence).any():
-                out.append({"robot": self.names[i], "ok": None, "message": "skipped: no room to nudge"})
-            else:
+            if self._room_to_nudge(s0, i, dist):
                 test.append(i)
+            else:
+                out.append({"robot": self.names[i], "ok": None, "message": "skipped: no room to nudge"})
         if not test:
             return out
-        cmd = self.backend.zero()
-        cmd[test, 0] = opts.nudge_speed
-        t0 = self.clock.now()
-        # (arrival time of each robot's latest accepted pose - t0 [R], centres [R, 2]) after every tick
-        samples: list[tuple[np.ndarray, np.ndarray]] = []
-        while self.clock.now() < t0 + opts.nudge_time:
-            self.backend.publish(cmd)
-            self.clock.sleep(self.period)
-            s = self.sense()
-            samples.append((self.watchdog.advanced - t0, s.q.copy()))
-        settle = self.clock.now() + 0.4
-        while self.clock.now() < settle:
-            self.backend.publish(self.backend.zero())
-            self.clock.sleep(self.period)
-            s = self.sense()
-            samples.append((self.watchdog.advanced - t0, s.q.copy()))
-        for i in test:
-            d = samples[-1][1][i] - s0.q[i]
-            moved = float(np.linalg.norm(d))
-            err = float(wrap(math.atan2(d[1], d[0]) - s0.theta[i])) if moved > 0 else math.nan
-            u = np.array([math.cos(s0.theta[i]), math.sin(s0.theta[i])]) * (1 if abs(err) < math.pi / 2 else -1)
-            # A base that answers after L moves s(t) = speed (t - L): each pose gives L = t - s/speed.
-            lat = [t[i] - (float((q[i] - s0.q[i]) @ u) / opts.nudge_speed) for t, q in samples
-                   if t[i] <= opts.nudge_time and float((q[i] - s0.q[i]) @ u) > 0.003]
-            latency = float(np.median(lat)) if lat else math.nan
-            row = {"robot": self.names[i], "moved_m": round(moved, 4), "heading_error_deg": round(math.degrees(err), 1)
-                   if moved > 0 else None, "latency_s": round(latency, 4) if lat else None}
-            if moved < 0.4 * dist:
-                row.update(ok=False, message=f"moved {100 * moved:.1f} cm for a {100 * dist:.0f} cm nudge (wrong "
-                           f"cmd topic {self.config.robots[i].cmd_topic}, driver off, or poses from another robot?)")
-            elif abs(err) > math.radians(45):
-                hint = " (yaw flipped by pi?)" if abs(err) > math.radians(135) else ""
-                row.update(ok=False, message=f"moved at {math.degrees(err):.0f} deg to its reported yaw{hint}")
-            else:
-                row.update(ok=True, message="ok")
-            out.append(row)
-        bystanders = [j for j in np.flatnonzero(self.commanded) if j not in test]
-        drift = {self.names[j]: float(np.linalg.norm(samples[-1][1][j] - s0.q[j])) for j in bystanders}
-        crossed = [f"{k} moved {100 * v:.1f} cm" for k, v in drift.items() if v > 0.015]
+        samples = self._drive(test)
+        out += [self._judge(i, s0, samples, dist) for i in test]
+        crossed = self._crossed(test, s0, samples)
         if crossed and len(test) == 1:
             out[-1].update(ok=False, message=f"{', '.join(crossed)} when only {self.names[test[0]]} was commanded "
                            "(command or pose topics crossed?)")
         return out
+
+    def _room_to_nudge(self, s0: Sensed, i: int, dist: float) -> bool:
+        """Clear of the others and of the geofence either way it may go (a flipped yaw moves it backwards)."""
+        lim = self.config.limits
+        fence = self.config.half - lim.margin
+        u = np.array([math.cos(s0.theta[i]), math.sin(s0.theta[i])])
+        others = np.delete(s0.q, i, axis=0)
+        gap = np.linalg.norm(others - s0.q[i], axis=-1).min() if len(others) else np.inf
+        ahead = s0.q[i] + u * (dist + 0.05)
+        behind = s0.q[i] - u * (dist + 0.05)
+        return not (gap < lim.min_separation + dist or (np.abs(ahead) > fence).any() or (np.abs(behind) > fence).any())
+
+    def _drive(self, test: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """`test` forward at the nudge speed, then 0.4 s of zeros to settle; after every tick (the arrival time
+        of each robot's latest accepted pose since the nudge began [R], centres [R, 2])."""
+        opts = self.options
+        cmd = self.backend.zero()
+        cmd[test, 0] = opts.nudge_speed
+        t0 = self.clock.now()
+        samples: list[tuple[np.ndarray, np.ndarray]] = []
+        while self.clock.now() < t0 + opts.nudge_time:
+            samples.append(self._tick(cmd, t0))
+        settle = self.clock.now() + 0.4
+        while self.clock.now() < settle:
+            samples.append(self._tick(self.backend.zero(), t0))
+        return samples
+
+    def _tick(self, cmd: np.ndarray, t0: float) -> tuple[np.ndarray, np.ndarray]:
+        self.backend.publish(cmd)
+        self.clock.sleep(self.period)
+        s = self.sense()
+        return self.watchdog.advanced - t0, s.q.copy()
+
+    def _judge(self, i: int, s0: Sensed, samples: list[tuple[np.ndarray, np.ndarray]], dist: float) -> dict[str, Any]:
+        """Robot i's row: how far it went, at what angle to its reported yaw, and how late."""
+        opts = self.options
+        d = samples[-1][1][i] - s0.q[i]
+        moved = float(np.linalg.norm(d))
+        err = float(wrap(math.atan2(d[1], d[0]) - s0.theta[i])) if moved > 0 else math.nan
+        u = np.array([math.cos(s0.theta[i]), math.sin(s0.theta[i])]) * (1 if abs(err) < math.pi / 2 else -1)
+        # A base that answers after L moves s(t) = speed (t - L): each pose gives L = t - s/speed.
+        lat = [t[i] - (float((q[i] - s0.q[i]) @ u) / opts.nudge_speed) for t, q in samples
+               if t[i] <= opts.nudge_time and float((q[i] - s0.q[i]) @ u) > 0.003]
+        latency = float(np.median(lat)) if lat else math.nan
+        row: dict[str, Any] = {"robot": self.names[i], "moved_m": round(moved, 4),
+                               "heading_error_deg": round(math.degrees(err), 1) if moved > 0 else None,
+                               "latency_s": round(latency, 4) if lat else None}
+        if moved < 0.4 * dist:
+            row.update(ok=False, message=f"moved {100 * moved:.1f} cm for a {100 * dist:.0f} cm nudge (wrong "
+                       f"cmd topic {self.config.robots[i].cmd_topic}, driver off, or poses from another robot?)")
+        elif abs(err) > math.radians(45):
+            hint = " (yaw flipped by pi?)" if abs(err) > math.radians(135) else ""
+            row.update(ok=False, message=f"moved at {math.degrees(err):.0f} deg to its reported yaw{hint}")
+        else:
+            row.update(ok=True, message="ok")
+        return row
+
+    def _crossed(self, test: list[int], s0: Sensed, samples: list[tuple[np.ndarray, np.ndarray]]) -> list[str]:
+        """The commanded robots outside `test` that moved anyway, each a line."""
+        bystanders = [j for j in np.flatnonzero(self.commanded) if j not in test]
+        drift = {self.names[j]: float(np.linalg.norm(samples[-1][1][j] - s0.q[j])) for j in bystanders}
+        return [f"{k} moved {100 * v:.1f} cm" for k, v in drift.items() if v > 0.015]

@@ -25,10 +25,11 @@ from sgf_cli.config import DeployConfig, TaskConfig
 from sgf_cli.deploy import observe as obs_fn
 from sgf_cli.deploy.fleet import Fleet, FleetError
 from sgf_cli.deploy.fleet_config import FleetConfig, FleetConfigError, from_dict
-from sgf_cli.deploy.loop import Controller, Terminated, random_policy, scripted, task_law
+from sgf_cli.deploy.loop import Controller, Decide, Terminated, random_policy, scripted, task_law
 from sgf_cli.deploy.metrics import run_metrics
 from sgf_cli.deploy.preflight import DeployAbort, DeployOptions, FleetView
 from sgf_cli.deploy.protocol import is_loopback
+from sgf_cli.deploy.runlog import RunResult
 from sgf_cli.deploy.runner import PolicyMismatch, verify
 from sgf_cli.deploy.simulator import Fault, FleetSim, SimParams, parse_fault
 from sgf_cli.errors import SafetyStop, SgfError
@@ -207,6 +208,27 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
     decide, task, info = policy_for(policy, task_cfg, cfg.seed)
     fleet = fleet_for(cfg.config, cfg.robots, task, cfg.rate)
     backend = make_backend(cfg, fleet, task, faults_from(faults))
+    ctl = _controller(cfg, fleet, backend, task, decide, info)
+    ctl.on_status = status = StatusLine(cfg.duration)
+    previous = signal.signal(signal.SIGTERM, raise_terminated)
+    result = _execute(ctl, backend, cfg.connect_timeout, status)
+    try:
+        backend.close()
+        metrics = {**run_metrics(ctl, result), **info, "backend": cfg.backend,
+                   "url": cfg.url if cfg.backend == "rosbridge" else None}
+        if len(result.log):
+            _write_run(out, force, result, metrics, {"task": task, "fleet": fleet.to_dict(), "policy": info,
+                                                     "preflight": result.preflight})
+            _summary(metrics, out)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    _end(result, cfg, fleet, metrics)
+    return metrics
+
+
+def _controller(cfg: DeployConfig, fleet: FleetConfig, backend: Fleet, task: dict, decide: Decide,
+                info: dict) -> Controller:
+    """The loop, armed only where it may move robots: the sim, a loopback stand-in, or --arm."""
     armed = cfg.backend == "sim" or is_loopback(cfg.url) or cfg.arm
     if not armed:
         logger.warning("dry run: not armed, publishing zero commands to %s (add --arm to move the robots)", cfg.url)
@@ -221,14 +243,18 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
         raise SgfError(f"deploy: {e}") from None
     ctl.on_start = lambda: logger.info("deploy: preflight passed; running %s on %d robots for %g s", info["policy"],
                                        len(fleet.robots), cfg.duration)
-    ctl.on_status = status = StatusLine(cfg.duration)
-    previous = signal.signal(signal.SIGTERM, raise_terminated)
+    return ctl
+
+
+def _execute(ctl: Controller, backend: Fleet, connect_timeout: float, status: StatusLine) -> RunResult:
+    """Connect and run the loop (which ends a SIGTERM of its own through the stop sequence); one while connecting
+    exits 143. Leaves SIGTERM ignored, so that the writing of the run log is not cut short."""
     try:
         try:
-            backend.connect(cfg.connect_timeout)
+            backend.connect(connect_timeout)
         except FleetError as e:
             raise SgfError(f"deploy: {e}") from None
-        result = ctl.execute()
+        return ctl.execute()
     except Terminated:
         backend.stop(1.0)
         backend.close()
@@ -236,21 +262,19 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
     finally:
         status.close()
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    try:
-        backend.close()
-        metrics = {**run_metrics(ctl, result), **info, "backend": cfg.backend,
-                   "url": cfg.url if cfg.backend == "rosbridge" else None}
-        if len(result.log):
-            meta = {"task": task, "fleet": fleet.to_dict(), "policy": info, "preflight": result.preflight}
-            table = result.log.table(meta)
-            import pyarrow.parquet as pq
 
-            with atomic_dir(out, force=force) as tmp:
-                pq.write_table(table, tmp / "run.parquet")
-                write_metrics(tmp, metrics)
-            _summary(metrics, out)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+
+def _write_run(out: Path, force: bool, result: RunResult, metrics: dict, meta: dict) -> None:
+    table = result.log.table(meta)
+    import pyarrow.parquet as pq
+
+    with atomic_dir(out, force=force) as tmp:
+        pq.write_table(table, tmp / "run.parquet")
+        write_metrics(tmp, metrics)
+
+
+def _end(result: RunResult, cfg: DeployConfig, fleet: FleetConfig, metrics: dict) -> None:
+    """The warning and the exit a run that did not end cleanly owes."""
     if not result.stopped_confirmed:
         typer.secho(f"deploy: WARNING: the final zero commands were NOT confirmed within {cfg.stop_timeout:g} s: "
                     f"{', '.join(r.name for r in fleet.robots if r.role != 'evader')} may still be driving on their "
@@ -262,7 +286,6 @@ def _run(task_cfg: TaskConfig | None, cfg: DeployConfig, policy: str, out: Path,
     if not result.completed:
         where = f" after {metrics.get('duration_s', 0):.1f} s" if len(result.log) else " before moving"
         raise SafetyStop(f"deploy: stopped{where}: {result.reason}")
-    return metrics
 
 
 class StatusLine:

@@ -28,11 +28,13 @@ CHECKPOINT_FORMAT = "sgf-irl/2"  # /1 kept its own round count and log beside th
 
 @dataclass(frozen=True)
 class AdversarialConfig:
+    """sad's and the disc_* defaults are the train section's (TrainConfig): the library and `sgf train` agree."""
+
     disc: DiscriminatorSpec = field(default_factory=DiscriminatorSpec)
     sad: bool = True
-    disc_steps: int = 4  # discriminator minibatch steps per round
+    disc_steps: int = 8  # discriminator minibatch steps per round
     disc_batch: int = 512  # joint transitions per side per minibatch
-    disc_lr: float = 3e-4
+    disc_lr: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.disc_steps < 1 or self.disc_batch < 1 or not self.disc_lr > 0:

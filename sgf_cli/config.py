@@ -60,16 +60,17 @@ class Range:
 
 def param(default: Any, help: str, *, at_least: float | None = None, above: float | None = None,
           at_most: float | None = None, below: float | None = None, choices: Sequence[str] = (),
-          absent: Any = dataclasses.MISSING) -> Any:
+          absent: Any = dataclasses.MISSING, merge: bool = False) -> Any:
     """A params key, declared once: its default, its help (params.yaml's comment and its flag's help; "" where
     the section's header says it all) and its range, checked whenever a section is made. absent: the value at
     which the cells' hash leaves the key out (a key added after cells were made, at the value they were made
-    with, keeps them complete)."""
+    with, keeps them complete). merge: a mapping that a later layer (the file, --set) updates key by key;
+    every other value, a mapping included, is replaced whole, so `--set study.retrain={}` means none."""
     lo = at_least if at_least is not None else above
     hi = at_most if at_most is not None else below
     bounded = lo is not None or hi is not None or choices
     rng = Range(lo, hi, above is not None, below is not None, tuple(choices)) if bounded else None
-    return _field(default, {"help": help, "range": rng}, absent)
+    return _field(default, {"help": help, "range": rng, **({"merge": True} if merge else {})}, absent)
 
 
 def _field(default: Any, meta: dict[str, Any], absent: Any) -> Any:
@@ -109,7 +110,7 @@ class Section:
 class TaskConfig(Section):
     name: str = param("rendezvous", "rendezvous | pursuit | vicsek | any other of sgf_cli/task_names.py")
     n_agents: int = param(5, "number of agents N")
-    params: dict = param({}, "any task constant, e.g. {max_steps: 100}")
+    params: dict = param({}, "any task constant, e.g. {max_steps: 100}", merge=True)
 
 
 @dataclass(frozen=True)
@@ -546,8 +547,8 @@ def build(cls: type[T], section: str, *layers: dict[str, Any] | None) -> T:
             if key not in fields:
                 raise SgfError(f"{section}.{key}: unknown parameter; known: {', '.join(fields)}")
             value = _coerce(f"{section}.{key}", hints[key], value)
-            if isinstance(value, dict) and isinstance(values.get(key), dict):
-                value = {**values[key], **value}  # a mapping (task.params) is merged key by key
+            if fields[key].metadata.get("merge") and isinstance(values.get(key), dict):
+                value = {**values[key], **value}
             values[key] = value
     return cls(**values)
 

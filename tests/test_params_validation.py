@@ -89,6 +89,18 @@ def test_set_overrides_any_key_and_checks_it():
         config.Params.read(PARAMS, ["trian.n_demos=3"])
 
 
+def test_a_mapping_set_replaces_the_files_except_task_params_which_it_updates(tmp_path):
+    # A study's remake command spells its mappings whole: a task the file adds later must not leak in.
+    study = config.Params.read(PARAMS, ["study.retrain={}", 'study.confirm={"rendezvous": 100}']).section(
+        config.StudyConfig)
+    assert study.retrain == {} and study.confirm == {"rendezvous": 100}
+    assert config.Params.read(PARAMS).section(config.StudyConfig).retrain  # the file does retrain some
+    f = tmp_path / "params.yaml"
+    f.write_text("task:\n  name: rendezvous\n  params: {max_steps: 50, r_c: 20}\n")
+    task = config.Params.read(f, ["task.params={r_c: 30}"]).section(config.TaskConfig)
+    assert task.params == {"max_steps": 50, "r_c": 30}
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["train", "--set", "train.lr=.inf"], "train.lr: expected a finite number, got inf"),
     (["train", "--set", "train.entropy_coef=.nan"], "train.entropy_coef: expected a finite number, got nan"),

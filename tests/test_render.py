@@ -55,7 +55,8 @@ def test_parallel_env_still_passes_the_api_test_while_rendering():
 
 
 def test_parallel_env_render_modes_refused_in_one_line(monkeypatch):
-    assert parallel_env("vicsek", n_agents=3).render() is None  # no mode: PettingZoo warns, returns None
+    with pytest.warns(UserWarning, match="without specifying any render mode"):  # PettingZoo's convention
+        assert parallel_env("vicsek", n_agents=3).render() is None
     with pytest.raises(ValueError, match="render_mode") as e:
         parallel_env("vicsek", n_agents=3, render_mode="ansi")
     assert len(str(e.value).splitlines()) == 1

@@ -170,6 +170,7 @@ stages:
       - train.bc_lr
       - train.bc_warm_start
       - train.device
+      - train.reward_snapshots
       - train.checkpoint_every
       - evaluate
     outs:

@@ -117,6 +117,10 @@ train:
   retrain_reward: g                   # sgf retrain's frozen reward: g (AIRL's disentangled reward; GAIL: its logit) |
                                       # shaped (AIRL's f = g + gamma h(s') - h(s)) | soft (the adversarial generator's
                                       # own: AIRL's f - log pi, with the fresh policy's log pi)
+  reward_snapshots: []                # rounds after which the discriminator is kept too (OUT/snapshots/rNNN/disc.pt):
+                                      # the reward as it stood mid-training, for sgf retrain --snapshot
+  retrain_snapshot: 0                 # sgf retrain: freeze the reward of this round's snapshot (one of the run's
+                                      # reward_snapshots); 0: the final one
   checkpoint_every: 10                # rounds between checkpoints (and always at the end)
   seed: 0                             # random seed
 

@@ -352,6 +352,7 @@ def retrain(
     iterations: Annotated[int | None, flag("train.iterations")] = None,
     seed: Annotated[int | None, flag("train.seed")] = None,
     reward_form: Annotated[str | None, flag("train.retrain_reward")] = None,
+    snapshot: Annotated[int | None, flag("train.retrain_snapshot")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
@@ -362,7 +363,8 @@ def retrain(
     from sgf_cli.config import TrainConfig
     from stages import retrain as stage
 
-    cfg = _params(params, set_).section(TrainConfig, iterations=iterations, seed=seed, retrain_reward=reward_form)
+    cfg = _params(params, set_).section(TrainConfig, iterations=iterations, seed=seed, retrain_reward=reward_form,
+                                        retrain_snapshot=snapshot)
     stage.run(cfg, reward, out, n_agents=n_agents, force=force)
 
 

@@ -247,6 +247,11 @@ class TrainConfig(PpoKeys):
     retrain_reward: str = param("g", "sgf retrain's frozen reward: g (AIRL's disentangled reward; GAIL: its logit) "
                                 "| shaped (AIRL's f = g + gamma h(s') - h(s)) | soft (the adversarial generator's "
                                 "own: AIRL's f - log pi, with the fresh policy's log pi)", absent="g")
+    reward_snapshots: list[int] = param([], "rounds after which the discriminator is kept too (OUT/snapshots/"
+                                        "rNNN/disc.pt): the reward as it stood mid-training, for sgf retrain "
+                                        "--snapshot", absent=[])
+    retrain_snapshot: int = param(0, "sgf retrain: freeze the reward of this round's snapshot (one of the run's "
+                                  "reward_snapshots); 0: the final one", at_least=0, absent=0)
     checkpoint_every: int = param(10, "rounds between checkpoints (and always at the end)", at_least=1)
     seed: int = param(0, "random seed")
 

@@ -281,9 +281,9 @@ def cell_job(cell: Cell, params: Params) -> CellJob:
     return CellJob(
         cell=cell,
         task=p.section(TaskConfig, name=cell.task, n_agents=cell.n_agents),
-        # A cell that does not retrain ignores train.retrain_reward: at its absent value it leaves the hash be.
+        # A cell that does not retrain ignores the retrain_ keys: at their absent values they leave the hash be.
         train=p.section(TrainConfig, algo=cell.algo, sgda=sgda, sad=sad, n_demos=cell.demos, seed=cell.seed,
-                        **({} if cell.retrain else {"retrain_reward": "g"})),
+                        **({} if cell.retrain else {"retrain_reward": "g", "retrain_snapshot": 0})),
         evaluate=p.section(EvaluateConfig),
         team_hash=team_job(cell.team, params).hash,
     )

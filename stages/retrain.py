@@ -4,6 +4,10 @@ The generator gets the train section's MAPPO keys and budget (train.iterations r
 so its score sits beside the adversarial policy's on equal terms. At another N only a reward that can read
 it (`--set train.disc_input=obs --set train.shared_disc=true` at training) is accepted.
 
+The reward is the run's final one, or with train.retrain_snapshot the one it kept after that round
+(train.reward_snapshots): a reward from before the generator reached the expert still grades the
+behaviour far from it.
+
 DIR: policy.pt, disc.pt (the reward it trained on), train.json (the source run's, with `retrained_from`),
 so `sgf evaluate --model DIR` scores it like any run; metrics.json and learning_curve.png.
 """
@@ -28,6 +32,7 @@ from sgf_cli.logs import progress
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from stages.evaluate import read_train_info
 from stages.io import atomic_dir, claim, write_metrics
+from stages.runs import REWARD, snapshot, snapshot_rounds
 from stages.tracking import curve, final_return, plot_curves
 from stages.train import Settings, settings
 
@@ -39,12 +44,13 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
     s = settings(cfg)
     reward = Path(reward)
     info = read_train_info(reward)
-    payload = read_torch_file(reward / "disc.pt", "reward")
+    disc_file = reward_file(reward, cfg.retrain_snapshot)
+    payload = read_torch_file(disc_file, "reward")
     try:
         spec = spec_from_payload(payload)
         source = task_from_params(payload["task"])
     except (ValueError, KeyError, TypeError):
-        raise SgfError(f"reward: {reward / 'disc.pt'} is not an sgf discriminator file") from None
+        raise SgfError(f"reward: {disc_file} is not an sgf discriminator file") from None
     target = source
     if n_agents is not None and n_agents != source.n_agents:
         try:
@@ -60,12 +66,24 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
     try:
         disc = disc_from_payload(payload, target)
     except (ValueError, RuntimeError, KeyError, TypeError) as e:
-        raise SgfError(f"reward: {reward / 'disc.pt'} does not load ({str(e).splitlines()[0]})") from None
+        raise SgfError(f"reward: {disc_file} does not load ({str(e).splitlines()[0]})") from None
     with claim(Path(out), (reward,), force=force):
-        return _run(cfg, s, disc, target, reward, info, Path(out), force)
+        return _run(cfg, s, disc, target, reward, disc_file, info, Path(out), force)
 
 
-def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, info: dict, out: Path, force: bool) -> dict:
+def reward_file(run: Path, round_: int) -> Path:
+    """The run's final reward, or (round_ > 0) the snapshot it kept after that round."""
+    if round_ == 0:
+        return run / REWARD
+    kept = snapshot_rounds(run)
+    if round_ not in kept:
+        raise SgfError(f"train.retrain_snapshot: {run} kept no reward at round {round_} (kept: "
+                       f"{', '.join(map(str, kept)) or 'none; train with train.reward_snapshots'})")
+    return snapshot(run, round_) / REWARD
+
+
+def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, disc_file: Path, info: dict, out: Path,
+         force: bool) -> dict:
     trainer, reward_fn = retrainer(task, disc, s.mappo, cfg.seed, s.device, cfg.retrain_reward)
     t0 = time.perf_counter()  # the adversarial run's plateau rule, on this run's own true return
     with progress(total=cfg.iterations, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
@@ -80,12 +98,13 @@ def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, info: dict, ou
     summary = {"task": task.name, "n_agents": task.n_agents, **identity, "seed": cfg.seed, "rounds": trainer.iteration,
                "seconds": seconds, "reward": cfg.retrain_reward,
                "final_true_return": final_return(hist, "episode_return"), "reward_from": str(reward),
+               "reward_snapshot": cfg.retrain_snapshot,
                "reward_n_agents": disc_trained_n(info)}
     meta = {"sgf_version": __version__, "stage": "retrain", "retrained_from": str(reward),
-            "reward_sha256": file_sha256(reward / "disc.pt")}
+            "reward_sha256": file_sha256(disc_file)}
     with atomic_dir(out, force=force) as tmp:
         save_policy(tmp / "policy.pt", trainer.actor, task, meta)
-        write_torch_file(disc_payload(disc), tmp / "disc.pt")
+        write_torch_file(disc_payload(disc), tmp / REWARD)
         train_info = {**info, "n_agents": task.n_agents, "seed": cfg.seed, "task_params": {"name": task.name,
                       **task.params()}, "retrained_from": str(reward), "retrain_config": asdict(cfg),
                       "sgf_version": __version__}

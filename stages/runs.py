@@ -11,6 +11,18 @@ from typing import Any
 from sgf_cli.errors import SgfError
 
 CHECKPOINT = "checkpoint.pt"
+REWARD = "disc.pt"  # a run's learned reward: the discriminator at the end, and at each kept snapshot
+
+
+def snapshot(run: Path, round_: int) -> Path:
+    """The folder of a train run's reward as it stood after `round_` (train.reward_snapshots)."""
+    return run / "snapshots" / f"r{round_:03d}"
+
+
+def snapshot_rounds(run: Path) -> list[int]:
+    """The rounds whose reward the run kept."""
+    names = (p.parent.name for p in (run / "snapshots").glob(f"r*/{REWARD}"))
+    return sorted(int(n[1:]) for n in names if n[1:].isdigit())
 
 
 def checkpoint_to_resume(out: Path, work: Path) -> Path:

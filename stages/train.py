@@ -35,11 +35,12 @@ from sgf_cli.marl.bc import BcConfig, behaviour_clone
 from sgf_cli.marl.mappo import MappoConfig
 from sgf_cli.marl.policy import GaussianActor, read_torch_file, save_policy, write_torch_file
 from stages.io import atomic_dir, atomic_file, claim, partial_dir, replace_dir, write_metrics
-from stages.runs import CHECKPOINT, check_resumable, checkpoint_to_resume
+from stages.runs import CHECKPOINT, REWARD, check_resumable, checkpoint_to_resume, snapshot
 from stages.tracking import Tracker, curve, final_return, plot_curves
 
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
-RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol", "device", "retrain_reward"}
+RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol", "device", "retrain_reward",
+             "reward_snapshots", "retrain_snapshot"}
 def variant_of(cfg: TrainConfig) -> str:
     return methods.variant_of(cfg.sgda, cfg.sad)
 
@@ -51,6 +52,10 @@ def _check(cfg: TrainConfig) -> None:
                        "augmented demos)")
     if cfg.retrain_reward not in REWARD_FORMS:
         raise SgfError(f"train.retrain_reward: expected one of {', '.join(REWARD_FORMS)}, got {cfg.retrain_reward!r}")
+    outside = [r for r in cfg.reward_snapshots if not 1 <= r <= cfg.iterations]
+    if outside:
+        raise SgfError(f"train.reward_snapshots: rounds must lie in 1..train.iterations ({cfg.iterations}), got "
+                       f"{outside}")
 
 
 def expert_batch(task, demos_path: Path, cfg: TrainConfig) -> tuple[TransitionBatch, dict[str, Any]]:
@@ -212,6 +217,8 @@ def _train(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, resume: 
             bar.set_postfix(ret=f"{stats['episode_return']:.1f}", acc_e=f"{stats['disc_acc_expert']:.2f}",
                             acc_g=f"{stats['disc_acc_generated']:.2f}")
             converged = s.stop.reached([h["episode_return"] for h in trainer.history])
+            if trainer.round in cfg.reward_snapshots:
+                keep_snapshot(trainer, work)
             if trainer.round % cfg.checkpoint_every == 0 or trainer.round == cfg.iterations or converged:
                 with atomic_file(ckpt) as tmp:
                     write_torch_file({"identity": identity, "config": asdict(cfg),
@@ -225,6 +232,15 @@ def _train(task, cfg: TrainConfig, s: Settings, demos: Path, out: Path, resume: 
         tracker.close()
     seconds = time.perf_counter() - t0
     return _finish(task, cfg, trainer, work, out, identity, demos_info, seconds, force)
+
+
+def keep_snapshot(trainer: AdversarialTrainer, work: Path) -> None:
+    """The reward as it stands now: a frozen adversarial reward teaches a fresh policy only near where its
+    generator was, so a reward from before the generator reached the expert may teach from further away."""
+    folder = snapshot(work, trainer.round)
+    folder.mkdir(parents=True, exist_ok=True)
+    with atomic_file(folder / REWARD) as tmp:
+        write_torch_file(disc_payload(trainer.disc), tmp)
 
 
 def _check_resumable(state: dict, cfg: TrainConfig, demos_info: dict, ckpt: Path) -> None:
@@ -247,7 +263,7 @@ def _finish(task, cfg: TrainConfig, trainer: AdversarialTrainer, work: Path, out
                "disc_acc_generated": hist[-1]["disc_acc_generated"] if hist else math.nan}
     meta = {"sgf_version": __version__, "stage": "train", **identity, "demos_sha256": demos_info["sha256"]}
     save_policy(work / "policy.pt", trainer.mappo.actor, task, meta)
-    write_torch_file(disc_payload(trainer.disc), work / "disc.pt")
+    write_torch_file(disc_payload(trainer.disc), work / REWARD)
     _write_info(work, task, cfg, identity, demos_info)
     write_metrics(work, summary)
     plot_curves(hist, work / "learning_curve.png", title=f"{cfg.algo} {variant_of(cfg)} M={cfg.n_demos}",

@@ -147,3 +147,30 @@ def test_shaped_is_refused_for_a_gail_reward(demos, tmp_path, monkeypatch, capsy
                            "--iterations", "1")
     assert code == 2 and "ma-gail's, which has no shaping term" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "r").exists()
+
+
+def test_a_kept_snapshot_is_the_reward_retrain_freezes(demos, tmp_path, monkeypatch, capsys):  # noqa: F811
+    """train.reward_snapshots keeps the reward as it stood after those rounds; --snapshot K retrains on it."""
+    from cli_support import run_cli
+
+    run = tmp_path / "run"
+    train.run(TASK, replace(TINY, iterations=3, reward_snapshots=[1, 3]), demos["aug"], run)
+    kept = {r: _weights(run / "snapshots" / f"r00{r}" / "disc.pt") for r in (1, 3)}
+    final = _weights(run / "disc.pt")
+    assert sorted(p.name for p in (run / "snapshots").iterdir()) == ["r001", "r003"]
+    assert all(torch.equal(kept[3][k], final[k]) for k in final)  # the last round's snapshot is the final reward
+    assert any(not torch.equal(kept[1][k], final[k]) for k in final)  # round 1's is an earlier one
+    res = retrain.run(replace(TINY, iterations=1, retrain_snapshot=1), run, tmp_path / "r1")
+    assert res["reward_snapshot"] == 1
+    assert all(torch.equal(kept[1][k], _weights(tmp_path / "r1" / "disc.pt")[k]) for k in final)
+    capsys.readouterr()
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(monkeypatch, capsys, "retrain", "--reward", "run", "--out", "r2", "--snapshot", "2",
+                           "--iterations", "1")
+    assert code == 2 and "kept no reward at round 2 (kept: 1, 3)" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r2").exists()
+    code, _, err = run_cli(monkeypatch, capsys, "train", "--demos", str(demos["aug"]), "--out", "t", "--task",
+                           "rendezvous", "--n-agents", "3", "--set", "train.iterations=2", "--set",
+                           "train.reward_snapshots=[5]")
+    assert code == 2 and "train.reward_snapshots: rounds must lie in 1..train.iterations (2), got [5]" in err
+    assert not (tmp_path / "t").exists()

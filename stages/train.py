@@ -41,6 +41,8 @@ from stages.tracking import Tracker, curve, final_return, plot_curves
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
 RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol", "device", "retrain_reward",
              "reward_snapshots", "retrain_snapshot"}
+
+
 def variant_of(cfg: TrainConfig) -> str:
     return methods.variant_of(cfg.sgda, cfg.sad)
 

@@ -197,7 +197,8 @@ def test_nearest_first_is_the_stable_order(n, b, many, kind, data):
         p = torch.from_numpy(pts)
         dist = (p[:, None] - p[:, :, None]).square().sum(-1).sqrt()
     else:  # any non-negative float32, subnormals, zeros and the largest finite values included
-        elems = st.floats(0.0, float(np.finfo(np.float32).max), width=32) | st.sampled_from([0.0, 1e-45, 1.0])
+        tiny = float(np.finfo(np.float32).smallest_subnormal)  # exact in float32, as hypothesis requires
+        elems = st.floats(0.0, float(np.finfo(np.float32).max), width=32) | st.sampled_from([0.0, tiny, 1.0])
         dist = torch.from_numpy(data.draw(hnp.arrays(np.float32, (b, n, n), elements=elems)))
     if many:
         dist = dist.repeat(-(-NETWORK_MIN_ROWS // (b * n)), 1, 1)

@@ -83,11 +83,11 @@ def recover_reward(disc: Discriminator | None, task: Task, expert: Policy, rand:
                    episodes: int, seed: int) -> RewardRecovery:
     """Held-out transitions, not the demos the reward was fit to: `episodes` each of the expert (at seed), the
     random (seed + 1) and the learned policy (seed + 2)."""
-    ex_demos, _ = collect(task, expert, episodes, seed, {})
-    ot_demos = [collect(task, p, episodes, seed + i + 1, {})[0] for i, p in enumerate((rand, learned))]
-    if disc is None:  # behaviour cloning learns no reward
+    if disc is None:  # behaviour cloning learns no reward: nothing to collect transitions for
         nan = Correlation(math.nan, math.nan, 0)
         return RewardRecovery(nan, nan, nan, dict.fromkeys(("expert", "random", "policy"), math.nan), None)
+    ex_demos, _ = collect(task, expert, episodes, seed, {})
+    ot_demos = [collect(task, p, episodes, seed + i + 1, {})[0] for i, p in enumerate((rand, learned))]
     ex_true, ot_true = ex_demos.reward, torch.cat([d.reward for d in ot_demos])
     with torch.no_grad():
         r_ex = disc.recovered_reward(TransitionBatch.from_demos(ex_demos, task))

@@ -274,6 +274,12 @@ def team_job(team: Team, params: Params) -> TeamJob:
     )
 
 
+# A cell that does not retrain ignores the retrain_ keys: held at their declared absent values, they leave its
+# hash be whatever the params say.
+NOT_RETRAINING = {k: TrainConfig.__dataclass_fields__[k].metadata["hash_absent"]
+                  for k in ("retrain_reward", "retrain_snapshot")}
+
+
 def cell_job(cell: Cell, params: Params) -> CellJob:
     """The train and evaluate configs of a cell: the train section with the cell's algo, variant, M, seed."""
     sgda, sad = VARIANT_FLAGS[cell.variant]
@@ -281,9 +287,8 @@ def cell_job(cell: Cell, params: Params) -> CellJob:
     return CellJob(
         cell=cell,
         task=p.section(TaskConfig, name=cell.task, n_agents=cell.n_agents),
-        # A cell that does not retrain ignores the retrain_ keys: at their absent values they leave the hash be.
         train=p.section(TrainConfig, algo=cell.algo, sgda=sgda, sad=sad, n_demos=cell.demos, seed=cell.seed,
-                        **({} if cell.retrain else {"retrain_reward": "g", "retrain_snapshot": 0})),
+                        **({} if cell.retrain else NOT_RETRAINING)),
         evaluate=p.section(EvaluateConfig),
         team_hash=team_job(cell.team, params).hash,
     )

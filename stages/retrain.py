@@ -73,13 +73,11 @@ def run(cfg: TrainConfig, reward: str | Path, out: str | Path, n_agents: int | N
 
 def reward_file(run: Path, round_: int) -> Path:
     """The run's final reward, or (round_ > 0) the snapshot it kept after that round."""
-    if round_ == 0:
-        return run / REWARD
-    kept = snapshot_rounds(run)
-    if round_ not in kept:
-        raise SgfError(f"train.retrain_snapshot: {run} kept no reward at round {round_} (kept: "
-                       f"{', '.join(map(str, kept)) or 'none; train with train.reward_snapshots'})")
-    return snapshot(run, round_) / REWARD
+    path = snapshot(run, round_) / REWARD if round_ else run / REWARD
+    if round_ and not path.is_file():
+        kept = ", ".join(map(str, snapshot_rounds(run))) or "none; train with train.reward_snapshots"
+        raise SgfError(f"train.retrain_snapshot: {run} kept no reward at round {round_} (kept: {kept})")
+    return path
 
 
 def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, disc_file: Path, info: dict, out: Path,

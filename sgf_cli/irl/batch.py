@@ -30,6 +30,9 @@ class TransitionBatch:
     def __len__(self) -> int:
         return self.obs.shape[0]
 
+    def __getitem__(self, rows: slice) -> TransitionBatch:
+        return TransitionBatch(*(getattr(self, f)[rows] for f in _FIELDS))
+
     def to(self, device: torch.device) -> TransitionBatch:
         return TransitionBatch(*(getattr(self, f).to(device) for f in _FIELDS))
 

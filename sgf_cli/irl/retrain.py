@@ -11,8 +11,10 @@ from __future__ import annotations
 import torch
 
 from sgf_cli.envs import Task
+from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import Discriminator, DiscriminatorSpec
 from sgf_cli.irl.trainer import rollout_transitions
+from sgf_cli.marl.blocks import in_blocks
 from sgf_cli.marl.mappo import Mappo, MappoConfig, RewardFn, Rollout
 from sgf_cli.marl.policy import GaussianActor
 
@@ -33,14 +35,15 @@ def learned_reward(disc: Discriminator, form: str = "g", actor: GaussianActor | 
     for p in disc.parameters():
         p.requires_grad_(False)
 
+    def score(batch: TransitionBatch) -> torch.Tensor:
+        if form == "soft":
+            assert actor is not None  # checked above: soft needs the policy
+            return disc.policy_reward(batch, actor.log_prob(batch.obs, batch.action))
+        return disc.recovered_reward(batch, form == "shaped")
+
     def reward(rollout: Rollout) -> tuple[torch.Tensor, dict[str, float]]:
-        batch = rollout_transitions(rollout)
         with torch.no_grad():
-            if form == "soft":
-                assert actor is not None  # checked above: soft needs the policy
-                r = disc.policy_reward(batch, actor.log_prob(batch.obs, batch.action))
-            else:
-                r = disc.recovered_reward(batch, form == "shaped")
+            r = in_blocks(score, rollout_transitions(rollout), rows_per_item=disc.n)
         return r.reshape(rollout.reward.shape), {}
 
     return reward

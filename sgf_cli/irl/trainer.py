@@ -21,6 +21,7 @@ import torch
 from sgf_cli.envs import Task
 from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import Discriminator, DiscriminatorSpec, make_discriminator
+from sgf_cli.marl.blocks import in_blocks
 from sgf_cli.marl.mappo import Mappo, MappoConfig, Rollout
 
 CHECKPOINT_FORMAT = "sgf-irl/2"  # /1 kept its own round count and log beside the generator's
@@ -99,11 +100,14 @@ class AdversarialTrainer:
         stats = self.train_discriminator(generated)
         stats["disc_s"] = clock() - t0
         with torch.no_grad():
-            logp = self.logp(generated.obs, generated.action) if self.uses_logp else None
-            r = self.disc.policy_reward(generated, logp).reshape(rollout.reward.shape)
+            r = in_blocks(self._policy_reward, generated, rows_per_item=self.task.n_agents)
+        r = r.reshape(rollout.reward.shape)
         if not bool(torch.isfinite(r).all()):
             raise FloatingPointError(f"discriminator reward is not finite at round {self.round + 1}")
         return r, stats
+
+    def _policy_reward(self, batch: TransitionBatch) -> torch.Tensor:
+        return self.disc.policy_reward(batch, self.logp(batch.obs, batch.action) if self.uses_logp else None)
 
     @property
     def round(self) -> int:

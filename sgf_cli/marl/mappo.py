@@ -34,6 +34,7 @@ from torch import nn
 
 from sgf_cli.envs import Task, VecEnv
 from sgf_cli.envs.rollout import Policy
+from sgf_cli.marl.blocks import in_blocks
 from sgf_cli.marl.critic import CentralCritic
 from sgf_cli.marl.gae import gae
 from sgf_cli.marl.normalize import batch_stats
@@ -173,10 +174,12 @@ class Mappo:
         next_obs, next_gs = torch.stack(nobs_l), torch.stack(ngs_l)
         self.env_steps += T * self.cfg.num_envs
         empty = torch.zeros(0, device=self.device)
+        rows = self.cfg.num_envs * self.task.n_agents  # the critic is fixed: one pass over the rollout, in blocks
         return Rollout(
             obs=obs_all, next_obs=next_obs, actions=torch.stack(act_l), applied_actions=torch.stack(app_l),
-            logp=torch.stack(logp_l), values=self.critic.values(gs_all, obs_all),  # the critic is fixed: one pass
-            next_values=self.critic.values(next_gs, next_obs), global_state=gs_all, next_global_state=next_gs,
+            logp=torch.stack(logp_l), values=in_blocks(self.critic.values, gs_all, obs_all, rows_per_item=rows),
+            next_values=in_blocks(self.critic.values, next_gs, next_obs, rows_per_item=rows),
+            global_state=gs_all, next_global_state=next_gs,
             reward=torch.stack(rew_l),
             terminated=torch.stack(term_l), truncated=torch.stack(trunc_l),
             episode_returns=torch.cat(ep_ret) if ep_ret else empty,

@@ -2,7 +2,7 @@
 policy trained on each run's frozen reward snapshot, S-MA-AIRL's beside the baseline's, with the one-sided
 Mann-Whitney test of "S-MA-AIRL's reward teaches better" (Holm over the page's tasks) and the IQM's CI.
 
-    python docs/results/retrain-snapshot/table.py [ROOT] [--round 20]
+    python docs/results/retrain-snapshot/table.py [ROOT]
 
 A sweep's retraining is in the cell's metrics.json (`retrained`); the first two seeds were retrained by
 hand (`sgf retrain --snapshot K --out CELL/retrained-rK`, then `sgf evaluate --out CELL/retrained-rK-eval`).
@@ -20,19 +20,21 @@ from sgf_cli.evaluation.stats import Stat, compare_family, iqm, iqm_ci
 TARGET = 0.8
 
 
-def retrained(cell: Path, metrics: dict, rnd: int) -> float | None:
+def retrained(cell: Path, metrics: dict) -> float | None:
     if isinstance(metrics.get("retrained"), dict):
         return float(metrics["retrained"]["normalized_score"])
-    by_hand = cell / f"retrained-r{rnd}-eval" / "metrics.json"
-    return float(json.loads(by_hand.read_text())["normalized_score"]) if by_hand.is_file() else None
+    by_hand = sorted(cell.glob("retrained-r*-eval/metrics.json"))
+    if len(by_hand) > 1:
+        raise SystemExit(f"{cell}: more than one retraining ({', '.join(p.parent.name for p in by_hand)})")
+    return float(json.loads(by_hand[0].read_text())["normalized_score"]) if by_hand else None
 
 
-def collect(root: Path, rnd: int) -> dict[tuple[str, str], dict[int, tuple[float, float]]]:
+def collect(root: Path) -> dict[tuple[str, str], dict[int, tuple[float, float]]]:
     """(task, variant) -> seed -> (adversarial score, retrained score)."""
     out: dict[tuple[str, str], dict[int, tuple[float, float]]] = {}
     for f in sorted((root / "cells").glob("*/metrics.json")):
         m = json.loads(f.read_text())
-        r = retrained(f.parent, m, rnd)
+        r = retrained(f.parent, m)
         if m.get("algo") == "ma-airl" and r is not None:
             out.setdefault((m["task"], m["variant"]), {})[int(m["seed"])] = (float(m["normalized_score"]), r)
     return out
@@ -41,9 +43,8 @@ def collect(root: Path, rnd: int) -> dict[tuple[str, str], dict[int, tuple[float
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("root", nargs="?", type=Path, default=Path(__file__).parent)
-    ap.add_argument("--round", type=int, default=20, help="the snapshot round the hand-made retrainings used")
     args = ap.parse_args()
-    runs = collect(args.root, args.round)
+    runs = collect(args.root)
     tasks = sorted({t for t, _ in runs if (t, "sad") in runs and (t, "none") in runs})
     fam = {t: ([r for _, r in runs[t, "sad"].values()], [r for _, r in runs[t, "none"].values()], True)
            for t in tasks}

@@ -47,21 +47,32 @@ PLATEAU_WINDOWS = (5, 10, 15, 20, 30)
 PLATEAU_TOLS = (0.0, 0.01, 0.02, 0.05, 0.1)
 
 
+def full_budget_runs(inputs: list[Path]) -> list[dict[str, Any]]:
+    """The cells under inputs that ran their whole budget and kept their learning curve: what a plateau rule
+    is judged on."""
+    runs = [m for m in find_metrics(inputs)[0] if m.get("curve") and m.get("stopped_by") == "budget"]
+    if not runs:
+        raise SgfError(f"study: no learning curves of full-budget cells under {', '.join(map(str, inputs))}")
+    return runs
+
+
+def scaled_curve(m: dict[str, Any]) -> tuple[list[float | None], float]:
+    """A run's curve and its scale (expert minus random return), as `evaluate_rules` reads them."""
+    return m["curve"], m["expert_return"] - m["random_return"]
+
+
 def plateau_rules(inputs: list[Path], max_loss: float) -> str:
     """Per task, how each plateau rule would have done on the learning curves of the cells under inputs (run
     to their full budget, on validation seeds), and the one using the fewest rounds that lost at most
     max_loss of normalised score on every curve: the choice made before the rule is used on test seeds."""
     from sgf_cli.irl.plateau import Plateau, choose, evaluate_rules
 
-    runs = [m for m in find_metrics(inputs)[0] if m.get("curve") and m.get("stopped_by") == "budget"]
-    if not runs:
-        raise SgfError(f"study: no learning curves of full-budget cells under {', '.join(map(str, inputs))}")
+    runs = full_budget_runs(inputs)
     rules = [Plateau(w, t) for w in PLATEAU_WINDOWS for t in PLATEAU_TOLS]
     lines = []
     for task in sorted({m["task"] for m in runs}):
         mine = [m for m in runs if m["task"] == task]
-        curves = [(m["curve"], m["expert_return"] - m["random_return"]) for m in mine]
-        choices = evaluate_rules(curves, rules)
+        choices = evaluate_rules([scaled_curve(m) for m in mine], rules)
         best = choose(choices, max_loss)
         lines += [f"## {task}: {len(mine)} curves of {max(len(m['curve']) for m in mine)} rounds "
                   f"({', '.join(sorted({m['cell']['id'] for m in mine}))})", "",

@@ -88,3 +88,11 @@ def test_train_stops_at_the_plateau_and_says_so(tmp_path):
     assert Plateau(2, 0.5).reached(returns) and not Plateau(2, 0.5).reached(returns[:-1])  # the first round it held
     full = train.run(TASK, replace(cfg, plateau_window=0), tmp_path / "a.parquet", tmp_path / "full")
     assert full["rounds_used"] == 12 and full["stopped_by"] == "budget"
+
+
+def test_a_choice_says_where_it_stopped_each_curve():
+    levels = [-100 + 2.0 * t for t in range(40)] + [-20.0] * 110
+    flat = [-50.0] * 150
+    c = evaluate_rules([(levels, 80.0), (flat, 80.0)], [Plateau(10, 0.05)])[0]
+    assert c.stops == (stop_round(Plateau(10, 0.05), levels), stop_round(Plateau(10, 0.05), flat))
+    assert c.rounds_share == pytest.approx(sum(c.stops) / 300)

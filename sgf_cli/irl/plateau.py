@@ -59,28 +59,31 @@ def stop_round(rule: Plateau, returns: Sequence[float]) -> int:
 
 @dataclass(frozen=True)
 class Choice:
-    """How a rule would have done on curves run to the full budget: the share of rounds it uses, and the
-    largest fall of the run's final score (last `tail` rounds' mean, normalised by expert minus random)."""
+    """How a rule would have done on curves run to the full budget: the round it stops each at, the share of
+    rounds it uses, and the largest fall of the run's final score (last `tail` rounds' mean, normalised by
+    expert minus random)."""
 
     rule: Plateau
     rounds_share: float
     worst_loss: float
+    stops: tuple[int, ...] = ()  # per curve, in the order given
 
 
-def evaluate_rules(curves: Sequence[tuple[Sequence[float], float]], rules: Sequence[Plateau],
+def evaluate_rules(curves: Sequence[tuple[Sequence[float | None], float]], rules: Sequence[Plateau],
                    tail: int = 10) -> list[Choice]:
     """curves: (true return per round, expert minus random return) of runs made without a rule, e.g. on
     validation seeds. A rule that had stopped a run at round t scores it by the mean of rounds t-tail..t."""
     out = []
     for rule in rules:
-        shares, losses = [], []
+        shares, losses, stops = [], [], []
         for returns, scale in curves:
             r = [float("nan") if v is None else float(v) for v in returns]
             t = stop_round(rule, r)
+            stops.append(t)
             shares.append(t / len(r))
             loss = (_tail_mean(r, len(r), tail) - _tail_mean(r, t, tail)) / scale
             losses.append(loss if math.isfinite(loss) else math.inf)  # a curve it cannot judge counts against it
-        out.append(Choice(rule, sum(shares) / len(shares), max(losses)))
+        out.append(Choice(rule, sum(shares) / len(shares), max(losses), tuple(stops)))
     return out
 
 

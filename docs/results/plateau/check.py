@@ -7,6 +7,8 @@ score (the true return's mean over the last 10 rounds before stopping against th
 normalised by expert minus random: the measure --choose-plateau uses).
 
     python docs/results/plateau/check.py --window 30 --tol 0.1 docs/results/study docs/results/retrain-snapshot
+
+A cell found under two roots (the same config and seed, so the same curve) counts once.
 """
 
 from __future__ import annotations
@@ -14,10 +16,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sgf_cli.evaluation.report import markdown_table
-from sgf_cli.irl.plateau import Plateau, evaluate_rules, stop_round
+from sgf_cli.evaluation.report import CELL_KEY, markdown_table
+from sgf_cli.irl.plateau import Plateau, evaluate_rules
 from sgf_cli.methods import method_label
-from stages.report import find_metrics
+from stages.study import full_budget_runs, scaled_curve
 
 
 def main() -> None:
@@ -27,22 +29,16 @@ def main() -> None:
     ap.add_argument("--tol", type=float, required=True)
     args = ap.parse_args()
     rule = Plateau(args.window, args.tol)
-    runs = [m for m in find_metrics(args.roots)[0] if m.get("curve") and m.get("stopped_by") == "budget"]
-    groups: dict[tuple, dict[int, dict]] = {}
-    for m in runs:  # a cell rerun under another root (same config, same seed) trains the same curve: count it once
-        groups.setdefault((m["task"], m["n_agents"], int(m["demos"]), m["algo"], m["variant"]), {}).setdefault(
-            int(m["seed"]), m)
+    runs = full_budget_runs(args.roots)  # one record per run identity (find_metrics dedupes)
+    groups: dict[tuple, list[dict]] = {}
+    for m in sorted(runs, key=lambda m: m["seed"]):
+        groups.setdefault(tuple(m[k] for k in CELL_KEY), []).append(m)
     rows = []
-    for (task, n, d, a, v), by_seed in sorted(groups.items()):
-        ms = [by_seed[s] for s in sorted(by_seed)]
-        curves = [([float("nan") if r is None else float(r) for r in m["curve"]],
-                   m["expert_return"] - m["random_return"]) for m in ms]
-        c = evaluate_rules(curves, [rule])[0]
-        stops = [f"{m['seed']}: {stop_round(rule, r)}" for m, (r, _) in zip(ms, curves, strict=True)]
-        rows.append([task, n, d, method_label(a, v), len(ms), f"{c.rounds_share:.0%}", f"{c.worst_loss:+.3f}",
-                     ", ".join(stops)])
-    print(f"Rule: plateau_window {rule.window}, plateau_tol {rule.tol:g}; "
-          f"{sum(len(g) for g in groups.values())} full-budget curves.\n")
+    for (task, n, d, a, v), ms in sorted(groups.items()):
+        c = evaluate_rules([scaled_curve(m) for m in ms], [rule])[0]
+        stops = ", ".join(f"{m['seed']}: {t}" for m, t in zip(ms, c.stops, strict=True))
+        rows.append([task, n, d, method_label(a, v), len(ms), f"{c.rounds_share:.0%}", f"{c.worst_loss:+.3f}", stops])
+    print(f"Rule: plateau_window {rule.window}, plateau_tol {rule.tol:g}; {len(runs)} full-budget curves.\n")
     print(markdown_table(["task", "N", "M", "method", "runs", "rounds used", "worst loss of normalised score",
                           "seed: stop round"], rows))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -30,14 +31,17 @@ class TransitionBatch:
     def __len__(self) -> int:
         return self.obs.shape[0]
 
+    def _map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> TransitionBatch:
+        return TransitionBatch(*(fn(getattr(self, f)) for f in _FIELDS))
+
     def __getitem__(self, rows: slice) -> TransitionBatch:
-        return TransitionBatch(*(getattr(self, f)[rows] for f in _FIELDS))
+        return self._map(lambda x: x[rows])
 
     def to(self, device: torch.device) -> TransitionBatch:
-        return TransitionBatch(*(getattr(self, f).to(device) for f in _FIELDS))
+        return self._map(lambda x: x.to(device))
 
     def index(self, idx: torch.Tensor) -> TransitionBatch:
-        return TransitionBatch(*(getattr(self, f).index_select(0, idx) for f in _FIELDS))  # ~5x a plain x[idx]
+        return self._map(lambda x: x.index_select(0, idx))  # ~5x a plain x[idx]
 
     @staticmethod
     def from_demos(demos: Demos, task: Task) -> TransitionBatch:

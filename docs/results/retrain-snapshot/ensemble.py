@@ -12,7 +12,6 @@ with `sgf evaluate --model OUT`. Not in the product: on the validation seeds it 
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -23,9 +22,11 @@ import stages.retrain as stage
 from sgf_cli.config import Params, TrainConfig
 from sgf_cli.data import collect, read_demos
 from sgf_cli.envs.rollout import random_policy
+from sgf_cli.errors import SgfError
 from sgf_cli.irl.batch import TransitionBatch
 from sgf_cli.irl.discriminator import Discriminator, disc_payload
 from sgf_cli.marl.policy import read_torch_file
+from stages.evaluate import read_train_info
 
 
 class Ensemble(nn.Module):
@@ -46,9 +47,8 @@ class Ensemble(nn.Module):
 
 def main(cell: Path, seed: int, out: str, rounds: list[int]) -> None:
     model = cell / "model"
-    info = json.loads((model / "train.json").read_text())
-    files = [model / "snapshots" / f"r{r:03d}" / "disc.pt" if r else model / "disc.pt" for r in rounds]
-    payloads = [read_torch_file(f, "reward") for f in files]
+    info = read_train_info(model)
+    payloads = [read_torch_file(stage.reward_file(model, r), "reward") for r in rounds]
     load_one = stage.disc_from_payload
 
     def load_ensemble(payload: dict, task) -> Ensemble:
@@ -65,4 +65,7 @@ def main(cell: Path, seed: int, out: str, rounds: list[int]) -> None:
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3], [int(r) for r in sys.argv[4:]])
+    try:
+        main(Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3], [int(r) for r in sys.argv[4:]])
+    except SgfError as e:
+        sys.exit(f"ensemble.py: {e}")

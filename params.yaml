@@ -218,7 +218,7 @@ study:
     vicsek: 30                        # (vicsek's pilot gaps: -0.14, +0.19, +0.07, -0.07, +0.13 at M = 10 ... 1000)
     pursuit: 1000                     # (the one M its adversarial pilot ran: gap +0.10; BC + SGDA - BC +0.19)
   confirm_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]  # the seeds at the confirmatory M: 5 against 5 can give no rank p below
-                                      # 1/252, too few for a Holm family of 11 tests
+                                      # 1/252, too few for the Holm family of the grid's claims
   retrain:                            # per task, the seeds whose confirmatory baseline and S- cells also train a fresh
                                       # policy on their frozen learned reward (sgf retrain) and score it
     rendezvous: [0, 1]

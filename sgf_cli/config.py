@@ -413,7 +413,7 @@ class StudyConfig(Section):
                                     "tested, chosen on its pilot (seeds 100, 101, eval seed 777) by a rule fixed "
                                     "beforehand: the M of the largest mean score gap S- minus baseline")
     confirm_seeds: list[int] = param([], "the seeds at the confirmatory M: 5 against 5 can give no rank p below "
-                                     "1/252, too few for a Holm family of 11 tests")
+                                     "1/252, too few for the Holm family of the grid's claims")
     retrain: dict[str, list[int]] = param({}, "per task, the seeds whose confirmatory baseline and S- cells also "
                                           "train a fresh policy on their frozen learned reward (sgf retrain) and "
                                           "score it")

@@ -16,7 +16,7 @@ from sgf_cli.config import Params, ReportConfig, StudyConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import study as st
 from sgf_cli.evaluation.report import read_paper
-from sgf_cli.methods import method_label
+from sgf_cli.methods import has_variant, method_label
 from stages.grid import Cell, study_cells
 from stages.io import atomic_dir, claim, finite_json
 from stages.report import find_metrics, paper_text
@@ -99,7 +99,9 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
     if not runs:
         raise SgfError(f"study: no cells of tasks {cfg.tasks} at N = {cfg.agents} under "
                        f"{', '.join(map(str, inputs))} (run `sgf sweep --study` first)")
-    fam = st.family(runs, cfg.confirm)
+    planned = [(t, n, (a, v)) for t in cfg.tasks for n in cfg.agents for a in cfg.algos for v in cfg.variants
+               if has_variant(a, v)]
+    fam = st.family(runs, cfg.confirm, planned)
     paper = read_paper(paper_text(ReportConfig()))
     teams = sorted({(m["task"], m["n_agents"]) for m in runs}, key=lambda k: (cfg.tasks.index(k[0]), k[1]))
     summary: dict[str, Any] = {"cells": len(runs), "teams": [], "tests": [], "test": st.TEST_NAME}

@@ -45,6 +45,34 @@ def test_holm_matches_the_step_down_definition():
     assert adj[:4] == pytest.approx([0.03, 0.06, 0.06, 0.02]) and math.isnan(adj[4])
 
 
+def test_holm_counts_untested_comparisons_only_in_a_declared_family():
+    assert sst.holm([0.01, math.nan]) == [0.01, pytest.approx(math.nan, nan_ok=True)]
+    adj = sst.holm([0.01, 0.03, math.nan, math.nan], count_untested=True)  # a family of 4, 2 of them untested
+    assert adj[:2] == pytest.approx([0.04, 0.09]) and all(math.isnan(x) for x in adj[2:])
+
+
+def test_a_declared_family_counts_the_claims_whose_cells_are_not_run_yet():
+    """5 v 5 apart gives p = 1/252: it holds alone, but not once the study's 18 declared claims (9 a task)
+    are counted; and adding another claim's cells never makes the correction stricter."""
+    def cells(task, variant, base):
+        return [{"task": task, "n_agents": 10, "demos": 100, "algo": "ma-airl", "variant": variant, "seed": s,
+                 "normalized_score": base + 0.01 * s} for s in range(5)]
+
+    runs = cells("rendezvous", "sad", 0.9) + cells("rendezvous", "none", 0.1)
+    confirm = {"rendezvous": 100, "vicsek": 100}
+    planned = [(t, 10, (a, v)) for t in confirm for a in ("ma-airl", "ma-gail", "bc") for v in ("none", "normal", "sad")
+               if a != "bc" or v != "sad"]
+    key = ("rendezvous", 10, 100, ("ma-airl", "sad"), ("ma-airl", "none"))
+    assert list(st.family(runs, confirm)) == [key] and st.family(runs, confirm)[key].holds
+    fam = st.family(runs, confirm, planned)
+    assert len(fam) == 18 and fam[key].verdict.p_holm == pytest.approx(18 / 252) and fam[key].holds is False
+    assert sum(c.holds is None for c in fam.values()) == 17
+    more = st.family(runs + cells("vicsek", "sad", 0.5) + cells("vicsek", "none", 0.45), confirm, planned)
+    assert len(more) == 18 and more[key].verdict.p_holm <= fam[key].verdict.p_holm
+    page = st.task_markdown(runs, "rendezvous", 10, fam, "f.png", "sgf study")
+    assert "over all 18 comparisons the study declares (every task; the 17 not yet tested count at p = 1" in page
+
+
 def test_rank_test_is_one_sided_and_needs_two_a_side():
     a, b = [5.0, 6, 7, 8, 9], [1.0, 2, 3, 4, 0]
     assert sst.rank_p(a, b) == pytest.approx(1 / 252)  # complete separation, 5 v 5

@@ -80,11 +80,13 @@ def mean_diff_ci(method: Sequence[float], baseline: Sequence[float], level: floa
     return d, float(lo), float(hi)
 
 
-def holm(pvalues: Sequence[float]) -> list[float]:
-    """Holm's step-down adjusted p-values (NaN stays NaN and does not count towards the family)."""
+def holm(pvalues: Sequence[float], count_untested: bool = False) -> list[float]:
+    """Holm's step-down adjusted p-values. NaN (untested) stays NaN; it counts towards the family's size, at
+    p = 1, only with count_untested: a family declared before its data, which must not shrink when some of
+    it is missing."""
     idx = [i for i, p in enumerate(pvalues) if not math.isnan(p)]
     order = sorted(idx, key=lambda i: pvalues[i])
-    m = len(order)
+    m = len(pvalues) if count_untested else len(order)
     out = [math.nan] * len(pvalues)
     running = 0.0
     for rank, i in enumerate(order):
@@ -116,11 +118,12 @@ class Verdict:
 
 
 def verdicts(pairs: Sequence[tuple[Sequence[float], Sequence[float]]], higher_is_better: Sequence[bool] | None = None,
-             ) -> list[Verdict]:
-    """One Verdict per (method, baseline) pair, Holm-corrected over the whole list: the report's family."""
+             count_untested: bool = False) -> list[Verdict]:
+    """One Verdict per (method, baseline) pair, Holm-corrected over the whole list: the report's family
+    (count_untested: as holm's)."""
     hib = list(higher_is_better) if higher_is_better is not None else [True] * len(pairs)
     ps = [rank_p(a, b, h) for (a, b), h in zip(pairs, hib, strict=True)]
-    adj = holm(ps)
+    adj = holm(ps, count_untested)
     out = []
     for (a, b), h, p, q in zip(pairs, hib, ps, adj, strict=True):
         d, lo, hi = mean_diff_ci(a, b)
@@ -169,10 +172,11 @@ class Comparison:
 Family = dict[tuple, tuple[Sequence[float], Sequence[float], bool]]
 
 
-def compare_family(family: Family) -> dict[tuple, Comparison]:
-    """Every comparison of a report at once, so that Holm's correction covers all of them."""
+def compare_family(family: Family, count_untested: bool = False) -> dict[tuple, Comparison]:
+    """Every comparison of a report at once, so that Holm's correction covers all of them (count_untested:
+    as holm's)."""
     keys = list(family)
-    vs = verdicts([family[k][:2] for k in keys], [family[k][2] for k in keys])
+    vs = verdicts([family[k][:2] for k in keys], [family[k][2] for k in keys], count_untested)
     return {k: Comparison(Stat.of(family[k][0]), Stat.of(family[k][1]), v) for k, v in zip(keys, vs, strict=True)}
 
 

@@ -114,11 +114,17 @@ def demos_to_text(points: Sequence[Point]) -> str:
     return f"≤ {d}" if d == min(p.demos for p in points) else str(d)
 
 
-def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int]) -> dict[tuple, Comparison]:
+def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int],
+           planned: Sequence[tuple[str, int, Method]] = ()) -> dict[tuple, Comparison]:
     """The study's tests on the normalised score: every claim at every (task, N, algo) at the task's
-    confirmatory M that has both sides, Holm-corrected together. Keyed (task, N, M, (algo, method variant),
-    (algo, baseline variant))."""
+    confirmatory M, Holm-corrected together. `planned` (task, N, method) declares the family before its cells
+    exist: every claim between two planned methods is in it, run or not, and one not yet tested counts at
+    p = 1, so that adding cells cannot make the correction stricter. Without a plan, the family is the claims the
+    runs allow. Keyed (task, N, M, (algo, method variant), (algo, baseline variant))."""
     g: dict[tuple, list[float]] = {}
+    for t, n, method in planned:
+        if t in confirm:
+            g.setdefault((t, n, confirm[t], *method), [])
     for m in runs:
         v = m.get("normalized_score")
         if (int(m.get("demos", -1)) == confirm.get(m.get("task", ""))
@@ -131,7 +137,7 @@ def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int]) -> dic
         for method, baseline in pairs:
             if (t, n, d, *method) in g and (t, n, d, *baseline) in g:
                 fam[t, n, d, method, baseline] = (g[t, n, d, *method], g[t, n, d, *baseline], True)
-    return compare_family(fam)
+    return compare_family(fam, count_untested=bool(planned))
 
 
 def claim_text(method: Method, baseline: Method) -> str:
@@ -230,7 +236,7 @@ def task_markdown(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int, f
                   figure_name: str, remake: str, paper: Sequence[PaperValue] = ()) -> str:
     cs = curves(runs, task, n_agents)
     seeds = sorted({m["seed"] for m in runs if m.get("task") == task and m.get("n_agents") == n_agents})
-    n_tests = sum(1 for c in fam.values() if c.holds is not None)
+    untested = sum(1 for c in fam.values() if c.verdict.holds is None)
     return "\n".join([
         f"# {task}, N = {n_agents}: where symmetry pays\n",
         f"Seeds {seeds}; the normalised score is (R − R_random) / (R_expert − R_random) over the evaluation's "
@@ -239,9 +245,10 @@ def task_markdown(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int, f
         "## Demonstrations needed\n",
         efficiency_table(cs),
         "\n## The claims, at the confirmatory M\n",
-        f"A claim 'holds' only at p < 0.05 by the {TEST_NAME}, over all {n_tests} comparisons of this study "
-        "(every task); otherwise it is 'not shown', with the difference of the mean scores and its 95% "
-        "bootstrap CI.\n",
+        f"A claim 'holds' only at p < 0.05 by the {TEST_NAME}, over all {len(fam)} comparisons the study "
+        "declares (every task" + (f"; the {untested} not yet tested count at p = 1, so that adding cells "
+                                   "cannot make the correction stricter" if untested else "")
+        + "); otherwise it is 'not shown', with the difference of the mean scores and its 95% bootstrap CI.\n",
         verdict_table(fam, task, n_agents),
         "\n## Every point\n",
         score_table(cs, paper, task, n_agents),

@@ -121,6 +121,11 @@ train:
                                       # the reward as it stood mid-training, for sgf retrain --snapshot
   retrain_snapshot: 0                 # sgf retrain: freeze the reward of this round's snapshot (one of the run's
                                       # reward_snapshots); 0: the final one
+  retrain_restarts: 1                 # sgf retrain: fresh policies (seeds seed, seed+1, ...) trained retrain_probe
+                                      # rounds each; the one earning the most learned reward over its last 10 trains on
+                                      # (the true reward is not read); 1: one policy
+  retrain_probe: 60                   # sgf retrain with restarts: rounds each fresh policy trains before the choice (a
+                                      # take-off on rendezvous shows by round 40-70)
   checkpoint_every: 10                # rounds between checkpoints (and always at the end)
   seed: 0                             # random seed
 

@@ -353,6 +353,7 @@ def retrain(
     seed: Annotated[int | None, flag("train.seed")] = None,
     reward_form: Annotated[str | None, flag("train.retrain_reward")] = None,
     snapshot: Annotated[int | None, flag("train.retrain_snapshot")] = None,
+    restarts: Annotated[int | None, flag("train.retrain_restarts")] = None,
     force: ForceOpt = False,
     params: ParamsOpt = None,
     set_: SetOpt = None,
@@ -364,7 +365,7 @@ def retrain(
     from stages import retrain as stage
 
     cfg = _params(params, set_).section(TrainConfig, iterations=iterations, seed=seed, retrain_reward=reward_form,
-                                        retrain_snapshot=snapshot)
+                                        retrain_snapshot=snapshot, retrain_restarts=restarts)
     stage.run(cfg, reward, out, n_agents=n_agents, force=force)
 
 

@@ -252,6 +252,11 @@ class TrainConfig(PpoKeys):
                                         "--snapshot", absent=[])
     retrain_snapshot: int = param(0, "sgf retrain: freeze the reward of this round's snapshot (one of the run's "
                                   "reward_snapshots); 0: the final one", at_least=0, absent=0)
+    retrain_restarts: int = param(1, "sgf retrain: fresh policies (seeds seed, seed+1, ...) trained retrain_probe "
+                                  "rounds each; the one earning the most learned reward over its last 10 trains on "
+                                  "(the true reward is not read); 1: one policy", at_least=1, absent=1)
+    retrain_probe: int = param(60, "sgf retrain with restarts: rounds each fresh policy trains before the choice "
+                               "(a take-off on rendezvous shows by round 40-70)", at_least=1, absent=60)
     checkpoint_every: int = param(10, "rounds between checkpoints (and always at the end)", at_least=1)
     seed: int = param(0, "random seed")
 

@@ -277,7 +277,7 @@ def team_job(team: Team, params: Params) -> TeamJob:
 # A cell that does not retrain ignores the retrain_ keys: held at their declared absent values, they leave its
 # hash be whatever the params say.
 NOT_RETRAINING = {k: TrainConfig.__dataclass_fields__[k].metadata["hash_absent"]
-                  for k in ("retrain_reward", "retrain_snapshot")}
+                  for k in ("retrain_reward", "retrain_snapshot", "retrain_restarts", "retrain_probe")}
 
 
 def cell_job(cell: Cell, params: Params) -> CellJob:

@@ -8,6 +8,10 @@ The reward is the run's final one, or with train.retrain_snapshot the one it kep
 (train.reward_snapshots): a reward from before the generator reached the expert still grades the
 behaviour far from it.
 
+Whether a fresh policy takes off on a frozen reward is also a matter of its seed, so train.retrain_restarts
+starts several and keeps the one the learned reward (never the true one) ranks first after
+train.retrain_probe rounds; `--seed` of the chosen start (restart_seed) remakes its policy alone.
+
 DIR: policy.pt, disc.pt (the reward it trained on), train.json (the source run's, with `retrained_from`),
 so `sgf evaluate --model DIR` scores it like any run; metrics.json and learning_curve.png.
 """
@@ -27,7 +31,7 @@ from sgf_cli.data import file_sha256
 from sgf_cli.envs import TaskParamError, get_task, task_from_params
 from sgf_cli.errors import SgfError
 from sgf_cli.irl.discriminator import disc_from_payload, disc_payload, spec_from_payload
-from sgf_cli.irl.retrain import retrainer, transfers_to
+from sgf_cli.irl.retrain import best_start, retrainer, transfers_to
 from sgf_cli.logs import progress
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from stages.evaluate import read_train_info
@@ -82,9 +86,16 @@ def reward_file(run: Path, round_: int) -> Path:
 
 def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, disc_file: Path, info: dict, out: Path,
          force: bool) -> dict:
-    trainer, reward_fn = retrainer(task, disc, s.mappo, cfg.seed, s.device, cfg.retrain_reward)
+    seeds = [cfg.seed + k for k in range(cfg.retrain_restarts)]
+    probe = min(cfg.retrain_probe, cfg.iterations)
     t0 = time.perf_counter()  # the adversarial run's plateau rule, on this run's own true return
-    with progress(total=cfg.iterations, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
+    total = cfg.iterations + (len(seeds) - 1) * probe
+    with progress(total=total, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
+        if len(seeds) > 1:
+            trainer, reward_fn, probes = best_start(task, disc, s.mappo, seeds, probe, s.device, cfg.retrain_reward,
+                                                    on_round=lambda _: bar.update(1))
+        else:
+            (trainer, reward_fn), probes = retrainer(task, disc, s.mappo, cfg.seed, s.device, cfg.retrain_reward), []
         while (trainer.iteration < cfg.iterations
                and not s.stop.reached([h["episode_return"] for h in trainer.history])):
             stats = trainer.train_iteration(reward_fn)
@@ -98,6 +109,10 @@ def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, disc_file: Pat
                "final_true_return": final_return(hist, "episode_return"), "reward_from": str(reward),
                "reward_snapshot": cfg.retrain_snapshot,
                "reward_n_agents": disc_trained_n(info)}
+    if probes:
+        chosen = seeds[probes.index(max(probes))]
+        summary.update(restart_seeds=seeds, restart_learned_reward=probes, restart_seed=chosen,
+                       rounds_trained=trainer.iteration + (len(seeds) - 1) * probe)
     meta = {"sgf_version": __version__, "stage": "retrain", "retrained_from": str(reward),
             "reward_sha256": file_sha256(disc_file)}
     with atomic_dir(out, force=force) as tmp:
@@ -105,7 +120,7 @@ def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, disc_file: Pat
         write_torch_file(disc_payload(disc), tmp / REWARD)
         train_info = {**info, "n_agents": task.n_agents, "seed": cfg.seed, "task_params": {"name": task.name,
                       **task.params()}, "retrained_from": str(reward), "retrain_config": asdict(cfg),
-                      "sgf_version": __version__}
+                      "sgf_version": __version__, **({"restart_seed": summary["restart_seed"]} if probes else {})}
         if task.n_agents != disc_trained_n(info):
             train_info["expert"] = "scripted"  # the recorded expert plays the training N: the task's law scores it
         (tmp / "train.json").write_text(json.dumps(train_info, indent=2, default=str) + "\n")

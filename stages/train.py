@@ -40,7 +40,7 @@ from stages.tracking import Tracker, curve, final_return, plot_curves
 
 # Keys a resumed run may change (the rest shape the result, so a change is refused, as in train-expert).
 RESUMABLE = {"iterations", "checkpoint_every", "plateau_window", "plateau_tol", "device", "retrain_reward",
-             "reward_snapshots", "retrain_snapshot"}
+             "reward_snapshots", "retrain_snapshot", "retrain_restarts", "retrain_probe"}
 
 
 def variant_of(cfg: TrainConfig) -> str:

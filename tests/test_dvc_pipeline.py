@@ -284,8 +284,9 @@ def test_stage_params_are_exactly_what_each_stage_reads(tmp_path):
 
     cell = params_of("grid@rendezvous-5-100-ma-airl-sad-0")
     # a grid cell never retrains: the retrain_ keys are not read (cell_job holds them at their absent values)
-    assert cell == {"task.params", "evaluate"} | keys("train", ("algo", "sgda", "sad", "n_demos", "seed",
-                                                                 "retrain_reward", "retrain_snapshot"))
+    assert cell == {"task.params", "evaluate"} | keys("train", (
+        "algo", "sgda", "sad", "n_demos", "seed", "retrain_reward", "retrain_snapshot", "retrain_restarts",
+        "retrain_probe"))
     assert params_of("grid_collect@rendezvous-5") == {"task.params"} | keys("collect", ("expert",))
     assert params_of("grid_expert@rendezvous-5") == {"task.params", "train_expert"}
     assert params_of("grid_augment@rendezvous-5") == {"task.params", "augment"}

@@ -51,6 +51,22 @@ def test_retrain_writes_a_run_that_evaluate_scores(models, tmp_path):
     assert not is_grid_run(m)  # a report of the grid never counts it as the cell's adversarial policy
 
 
+def test_restarts_keep_the_start_the_learned_reward_ranks_first(models, tmp_path):
+    """Three starts of 2 probe rounds: the one kept has the highest mean learned reward per step, and it is
+    the very run `--seed` of it makes alone (so its other starts change nothing but the choice)."""
+    res = retrain.run(replace(TINY, iterations=3, seed=7, retrain_restarts=3, retrain_probe=2), models["state"],
+                      tmp_path / "best")
+    probes = res["restart_learned_reward"]
+    assert res["restart_seeds"] == [7, 8, 9] and len(set(probes)) == 3
+    chosen = res["restart_seed"]
+    assert probes[chosen - 7] == max(probes) and res["rounds"] == 3 and res["rounds_trained"] == 3 + 2 * 2
+    assert json.loads((tmp_path / "best" / "train.json").read_text())["restart_seed"] == chosen
+    alone = retrain.run(replace(TINY, iterations=3, seed=chosen), models["state"], tmp_path / "alone")
+    assert "restart_seed" not in alone
+    for k, v in _weights(tmp_path / "alone" / "policy.pt").items():
+        assert torch.equal(v, _weights(tmp_path / "best" / "policy.pt")[k]), k
+
+
 def test_the_reward_it_trains_on_is_the_learned_one(models):
     task = get_task("rendezvous", n_agents=3, max_steps=30)
     disc = disc_from_payload(torch.load(models["state"] / "disc.pt", weights_only=True), task)

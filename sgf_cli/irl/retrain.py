@@ -8,6 +8,9 @@ update and no demonstration, reaches the expert's true return. The reward is the
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
+import numpy as np
 import torch
 
 from sgf_cli.envs import Task
@@ -19,6 +22,7 @@ from sgf_cli.marl.mappo import Mappo, MappoConfig, RewardFn, Rollout
 from sgf_cli.marl.policy import GaussianActor
 
 REWARD_FORMS = ("g", "shaped", "soft")
+PROBE_TAIL = 10  # a start is ranked on its mean learned reward per step over this many last probe rounds
 
 
 def learned_reward(disc: Discriminator, form: str = "g", actor: GaussianActor | None = None) -> RewardFn:
@@ -71,3 +75,28 @@ def retrainer(task: Task, disc: Discriminator, cfg: MappoConfig, seed: int,
     """A fresh generator and the frozen reward it trains on: `trainer.train_iteration(reward)` per round."""
     trainer = Mappo(task, cfg, seed, device)
     return trainer, learned_reward(disc.to(device), form, trainer.actor)
+
+
+def best_start(task: Task, disc: Discriminator, cfg: MappoConfig, seeds: Sequence[int], probe: int,
+               device: str | torch.device = "cpu", form: str = "g",
+               on_round: Callable[[Mappo], object] | None = None) -> tuple[Mappo, RewardFn, list[float]]:
+    """Of one fresh generator per seed, each trained `probe` rounds on the frozen reward, the one earning
+    the most learned reward per step over its last PROBE_TAIL rounds, with its reward and every start's
+    score. Whether a fresh policy takes off on a frozen reward depends on its seed as much as on the reward
+    (one rendezvous reward taught 0.80 and 0.84 from two seeds, 0.04 from a third), and the learned reward
+    tells a take-off from a stall; the true reward is never read."""
+    best: tuple[Mappo, RewardFn, float] | None = None
+    scores = []
+    for seed in seeds:
+        trainer, reward = retrainer(task, disc, cfg, seed, device, form)
+        for _ in range(probe):
+            trainer.train_iteration(reward)
+            if on_round is not None:
+                on_round(trainer)
+        score = float(np.mean([h["reward_mean"] for h in trainer.history[-PROBE_TAIL:]]))
+        scores.append(score)
+        if best is None or score > best[2]:
+            best = (trainer, reward, score)
+    if best is None:
+        raise ValueError("best_start: no seeds")
+    return best[0], best[1], scores

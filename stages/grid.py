@@ -284,11 +284,14 @@ def cell_job(cell: Cell, params: Params) -> CellJob:
     """The train and evaluate configs of a cell: the train section with the cell's algo, variant, M, seed."""
     sgda, sad = VARIANT_FLAGS[cell.variant]
     p = params.under(cell.sets)
+    train = p.section(TrainConfig, algo=cell.algo, sgda=sgda, sad=sad, n_demos=cell.demos, seed=cell.seed,
+                      **({} if cell.retrain else NOT_RETRAINING))
+    if train.retrain_restarts == 1:  # one start has no probe
+        train = replace(train, retrain_probe=NOT_RETRAINING["retrain_probe"])
     return CellJob(
         cell=cell,
         task=p.section(TaskConfig, name=cell.task, n_agents=cell.n_agents),
-        train=p.section(TrainConfig, algo=cell.algo, sgda=sgda, sad=sad, n_demos=cell.demos, seed=cell.seed,
-                        **({} if cell.retrain else NOT_RETRAINING)),
+        train=train,
         evaluate=p.section(EvaluateConfig),
         team_hash=team_job(cell.team, params).hash,
     )

@@ -9,8 +9,9 @@ The reward is the run's final one, or with train.retrain_snapshot the one it kep
 behaviour far from it.
 
 Whether a fresh policy takes off on a frozen reward is also a matter of its seed, so train.retrain_restarts
-starts several and keeps the one the learned reward (never the true one) ranks first after
-train.retrain_probe rounds; `--seed` of the chosen start (restart_seed) remakes its policy alone.
+starts several and keeps the one the reward it trains on (never the true one) ranks first after
+train.retrain_probe rounds; with the plateau rule off, `--seed` of the start kept (restart_seed) remakes its
+policy alone.
 
 DIR: policy.pt, disc.pt (the reward it trained on), train.json (the source run's, with `retrained_from`),
 so `sgf evaluate --model DIR` scores it like any run; metrics.json and learning_curve.png.
@@ -92,10 +93,11 @@ def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, disc_file: Pat
     total = cfg.iterations + (len(seeds) - 1) * probe
     with progress(total=total, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
         if len(seeds) > 1:
-            trainer, reward_fn, probes = best_start(task, disc, s.mappo, seeds, probe, s.device, cfg.retrain_reward,
-                                                    on_round=lambda _: bar.update(1))
+            trainer, reward_fn, probes, kept = best_start(task, disc, s.mappo, seeds, probe, s.device,
+                                                          cfg.retrain_reward, on_round=lambda _: bar.update(1))
         else:
-            (trainer, reward_fn), probes = retrainer(task, disc, s.mappo, cfg.seed, s.device, cfg.retrain_reward), []
+            (trainer, reward_fn), probes, kept = retrainer(task, disc, s.mappo, cfg.seed, s.device,
+                                                           cfg.retrain_reward), [], 0
         while (trainer.iteration < cfg.iterations
                and not s.stop.reached([h["episode_return"] for h in trainer.history])):
             stats = trainer.train_iteration(reward_fn)
@@ -110,8 +112,7 @@ def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, disc_file: Pat
                "reward_snapshot": cfg.retrain_snapshot,
                "reward_n_agents": disc_trained_n(info)}
     if probes:
-        chosen = seeds[probes.index(max(probes))]
-        summary.update(restart_seeds=seeds, restart_learned_reward=probes, restart_seed=chosen,
+        summary.update(restart_seeds=seeds, restart_learned_reward=probes, restart_seed=seeds[kept],
                        rounds_trained=trainer.iteration + (len(seeds) - 1) * probe)
     meta = {"sgf_version": __version__, "stage": "retrain", "retrained_from": str(reward),
             "reward_sha256": file_sha256(disc_file)}

@@ -136,8 +136,8 @@ def test_a_study_cell_at_the_confirmatory_m_is_retrained(tmp_path, monkeypatch):
 
 
 def test_the_retrain_form_rehashes_only_the_cells_that_retrain(tmp_path):
-    """--set train.retrain_reward=shaped redoes the cells that retrain, never the others (their training is the
-    same), and an unfinished run may resume under another form."""
+    """--set train.retrain_reward=shaped (or restarts) redoes the cells that retrain, never the others (their
+    training is the same), and an unfinished run may resume under another form."""
     from dataclasses import replace as dc_replace
 
     from stages.grid import Cell, cell_job
@@ -150,6 +150,13 @@ def test_the_retrain_form_rehashes_only_the_cells_that_retrain(tmp_path):
     assert cell_job(plain, shaped).hash == cell_job(plain, params).hash
     assert cell_job(retrains, shaped).hash != cell_job(retrains, params).hash
     assert "retrain_reward" in RESUMABLE
+    probe = Params(params.file, ("train.retrain_probe=30",))  # read only with restarts
+    assert cell_job(retrains, probe).hash == cell_job(retrains, params).hash
+    restarts = Params(params.file, ("train.retrain_restarts=4",))
+    assert cell_job(retrains, restarts).hash != cell_job(retrains, params).hash
+    assert cell_job(retrains, Params(restarts.file, ("train.retrain_restarts=4", "train.retrain_probe=30"))).hash \
+        != cell_job(retrains, restarts).hash
+    assert cell_job(plain, restarts).hash == cell_job(plain, params).hash
 
 
 def test_shaped_is_refused_for_a_gail_reward(demos, tmp_path, monkeypatch, capsys):  # noqa: F811

@@ -118,13 +118,13 @@ def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int],
            planned: Sequence[tuple[str, int, Method]] = ()) -> dict[tuple, Comparison]:
     """The study's tests on the normalised score: every claim at every (task, N, algo) at the task's
     confirmatory M, Holm-corrected together. `planned` (task, N, method) declares the family before its cells
-    exist: every claim between two planned methods is in it, run or not, and one not yet tested counts at
-    p = 1, so that adding cells cannot make the correction stricter. Without a plan, the family is the claims the
-    runs allow. Keyed (task, N, M, (algo, method variant), (algo, baseline variant))."""
+    exist: every claim between two planned methods is in it, run or not, and only those; one not yet tested
+    counts at p = 1, so that adding cells cannot make the correction stricter. Without a plan, the family is
+    the claims the runs allow. Keyed (task, N, M, (algo, method variant), (algo, baseline variant))."""
     g: dict[tuple, list[float]] = {}
-    for t, n, method in planned:
-        if t in confirm:
-            g.setdefault((t, n, confirm[t], *method), [])
+    planned_keys = {(t, n, confirm[t], *method) for t, n, method in planned if t in confirm}
+    for k in planned_keys:
+        g[k] = []
     for m in runs:
         v = m.get("normalized_score")
         if (int(m.get("demos", -1)) == confirm.get(m.get("task", ""))
@@ -133,9 +133,10 @@ def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int],
     pairs = [((a, mv), (a, bv)) for a in ALGOS for mv, bv, _ in CLAIMS]
     pairs += [((a, AGAINST_BC[0]), AGAINST_BC[1]) for a in ALGOS if a != "bc"]
     fam: Family = {}
-    for (t, n, d) in sorted({k[:3] for k in g}):
+    allowed = {k for k in g if not planned or k in planned_keys}
+    for (t, n, d) in sorted({k[:3] for k in allowed}):
         for method, baseline in pairs:
-            if (t, n, d, *method) in g and (t, n, d, *baseline) in g:
+            if (t, n, d, *method) in allowed and (t, n, d, *baseline) in allowed:
                 fam[t, n, d, method, baseline] = (g[t, n, d, *method], g[t, n, d, *baseline], True)
     return compare_family(fam, count_untested=bool(planned))
 

@@ -8,6 +8,7 @@ update and no demonstration, reaches the expert's true return. The reward is the
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -79,24 +80,24 @@ def retrainer(task: Task, disc: Discriminator, cfg: MappoConfig, seed: int,
 
 def best_start(task: Task, disc: Discriminator, cfg: MappoConfig, seeds: Sequence[int], probe: int,
                device: str | torch.device = "cpu", form: str = "g",
-               on_round: Callable[[Mappo], object] | None = None) -> tuple[Mappo, RewardFn, list[float]]:
+               on_round: Callable[[Mappo], object] | None = None) -> tuple[Mappo, RewardFn, list[float], int]:
     """Of one fresh generator per seed, each trained `probe` rounds on the frozen reward, the one earning
-    the most learned reward per step over its last PROBE_TAIL rounds, with its reward and every start's
-    score. Whether a fresh policy takes off on a frozen reward depends on its seed as much as on the reward
-    (one rendezvous reward taught 0.80 and 0.84 from two seeds, 0.04 from a third), and the learned reward
-    tells a take-off from a stall; the true reward is never read."""
-    best: tuple[Mappo, RewardFn, float] | None = None
-    scores = []
-    for seed in seeds:
+    the most of that reward per step over its last PROBE_TAIL rounds: it, its reward function, every start's
+    score and the index of the one kept (a NaN score never wins). Whether a fresh policy takes off on a
+    frozen reward depends on its seed as much as on the reward (one rendezvous reward taught 0.80 and 0.84
+    from two seeds, 0.04 from a third), and the learned reward tells a take-off from a stall; the true
+    reward is never read."""
+    best: tuple[int, Mappo, RewardFn] | None = None
+    scores: list[float] = []
+    for i, seed in enumerate(seeds):
         trainer, reward = retrainer(task, disc, cfg, seed, device, form)
         for _ in range(probe):
             trainer.train_iteration(reward)
             if on_round is not None:
                 on_round(trainer)
-        score = float(np.mean([h["reward_mean"] for h in trainer.history[-PROBE_TAIL:]]))
-        scores.append(score)
-        if best is None or score > best[2]:
-            best = (trainer, reward, score)
+        scores.append(float(np.mean([h["reward_mean"] for h in trainer.history[-PROBE_TAIL:]])))
+        if best is None or scores[i] > scores[best[0]] or math.isnan(scores[best[0]]):
+            best = (i, trainer, reward)
     if best is None:
         raise ValueError("best_start: no seeds")
-    return best[0], best[1], scores
+    return best[1], best[2], scores, best[0]

@@ -32,7 +32,7 @@ from sgf_cli.data import file_sha256
 from sgf_cli.envs import TaskParamError, get_task, task_from_params
 from sgf_cli.errors import SgfError
 from sgf_cli.irl.discriminator import disc_from_payload, disc_payload, spec_from_payload
-from sgf_cli.irl.retrain import best_start, retrainer, transfers_to
+from sgf_cli.irl.retrain import best_start, transfers_to
 from sgf_cli.logs import progress
 from sgf_cli.marl.policy import read_torch_file, save_policy, write_torch_file
 from stages.evaluate import read_train_info
@@ -92,12 +92,8 @@ def _run(cfg: TrainConfig, s: Settings, disc, task, reward: Path, disc_file: Pat
     t0 = time.perf_counter()  # the adversarial run's plateau rule, on this run's own true return
     total = cfg.iterations + (len(seeds) - 1) * probe
     with progress(total=total, desc=f"retrain on {reward.name}", unit="round", leave=False) as bar:
-        if len(seeds) > 1:
-            trainer, reward_fn, probes, kept = best_start(task, disc, s.mappo, seeds, probe, s.device,
-                                                          cfg.retrain_reward, on_round=lambda _: bar.update(1))
-        else:
-            (trainer, reward_fn), probes, kept = retrainer(task, disc, s.mappo, cfg.seed, s.device,
-                                                           cfg.retrain_reward), [], 0
+        trainer, reward_fn, probes, kept = best_start(task, disc, s.mappo, seeds, probe, s.device,
+                                                      cfg.retrain_reward, on_round=lambda: bar.update(1))
         while (trainer.iteration < cfg.iterations
                and not s.stop.reached([h["episode_return"] for h in trainer.history])):
             stats = trainer.train_iteration(reward_fn)

@@ -7,6 +7,7 @@ OUT/study.json (every point and test, as data).
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,7 @@ from sgf_cli.config import Params, ReportConfig, StudyConfig
 from sgf_cli.errors import SgfError
 from sgf_cli.evaluation import study as st
 from sgf_cli.evaluation.report import read_paper
-from sgf_cli.methods import has_variant, method_label
+from sgf_cli.methods import method_label
 from stages.grid import Cell, study_cells
 from stages.io import atomic_dir, claim, finite_json
 from stages.report import find_metrics, paper_text
@@ -99,8 +100,8 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
     if not runs:
         raise SgfError(f"study: no cells of tasks {cfg.tasks} at N = {cfg.agents} under "
                        f"{', '.join(map(str, inputs))} (run `sgf sweep --study` first)")
-    planned = [(t, n, (a, v)) for t in cfg.tasks for n in cfg.agents for a in cfg.algos for v in cfg.variants
-               if has_variant(a, v)]
+    planned = sorted({(c.task, c.n_agents, (c.algo, c.variant)) for c in study_cells(replace(cfg, extent=["full"]))
+                      if c.demos == cfg.confirm.get(c.task)})  # the grid's cells declare the family
     fam = st.family(runs, cfg.confirm, planned)
     paper = read_paper(paper_text(ReportConfig()))
     teams = sorted({(m["task"], m["n_agents"]) for m in runs}, key=lambda k: (cfg.tasks.index(k[0]), k[1]))

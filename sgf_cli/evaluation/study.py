@@ -121,22 +121,21 @@ def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int],
     exist: every claim between two planned methods is in it, run or not, and only those; one not yet tested
     counts at p = 1, so that adding cells cannot make the correction stricter. Without a plan, the family is
     the claims the runs allow. Keyed (task, N, M, (algo, method variant), (algo, baseline variant))."""
-    g: dict[tuple, list[float]] = {}
-    planned_keys = {(t, n, confirm[t], *method) for t, n, method in planned if t in confirm}
-    for k in planned_keys:
-        g[k] = []
+    g: dict[tuple, list[float]] = {(t, n, confirm[t], *method): [] for t, n, method in planned if t in confirm}
     for m in runs:
         v = m.get("normalized_score")
-        if (int(m.get("demos", -1)) == confirm.get(m.get("task", ""))
+        if not (int(m.get("demos", -1)) == confirm.get(m.get("task", ""))
                 and isinstance(v, (int, float)) and math.isfinite(v)):
-            g.setdefault((m["task"], m["n_agents"], int(m["demos"]), m["algo"], m["variant"]), []).append(float(v))
+            continue
+        key = (m["task"], m["n_agents"], int(m["demos"]), m["algo"], m["variant"])
+        if not planned or key in g:
+            g.setdefault(key, []).append(float(v))
     pairs = [((a, mv), (a, bv)) for a in ALGOS for mv, bv, _ in CLAIMS]
     pairs += [((a, AGAINST_BC[0]), AGAINST_BC[1]) for a in ALGOS if a != "bc"]
     fam: Family = {}
-    allowed = {k for k in g if not planned or k in planned_keys}
-    for (t, n, d) in sorted({k[:3] for k in allowed}):
+    for (t, n, d) in sorted({k[:3] for k in g}):
         for method, baseline in pairs:
-            if (t, n, d, *method) in allowed and (t, n, d, *baseline) in allowed:
+            if (t, n, d, *method) in g and (t, n, d, *baseline) in g:
                 fam[t, n, d, method, baseline] = (g[t, n, d, *method], g[t, n, d, *baseline], True)
     return compare_family(fam, count_untested=bool(planned))
 

@@ -80,24 +80,27 @@ def retrainer(task: Task, disc: Discriminator, cfg: MappoConfig, seed: int,
 
 def best_start(task: Task, disc: Discriminator, cfg: MappoConfig, seeds: Sequence[int], probe: int,
                device: str | torch.device = "cpu", form: str = "g",
-               on_round: Callable[[Mappo], object] | None = None) -> tuple[Mappo, RewardFn, list[float], int]:
+               on_round: Callable[[], object] | None = None) -> tuple[Mappo, RewardFn, list[float], int]:
     """Of one fresh generator per seed, each trained `probe` rounds on the frozen reward, the one earning
     the most of that reward per step over its last PROBE_TAIL rounds: it, its reward function, every start's
-    score and the index of the one kept (a NaN score never wins). Whether a fresh policy takes off on a
-    frozen reward depends on its seed as much as on the reward (one rendezvous reward taught 0.80 and 0.84
-    from two seeds, 0.04 from a third), and the learned reward tells a take-off from a stall; the true
-    reward is never read."""
-    best: tuple[int, Mappo, RewardFn] | None = None
+    score and the index of the one kept (a NaN score never wins). One seed is not probed: its generator
+    comes back fresh, with no scores. Whether a fresh policy takes off on a frozen reward depends on its seed
+    as much as on the reward (one rendezvous reward taught 0.80 and 0.84 from two seeds, 0.04 from a third),
+    and the learned reward tells a take-off from a stall; the true reward is never read."""
+    if len(seeds) == 1:
+        return *retrainer(task, disc, cfg, seeds[0], device, form), [], 0
+    best: tuple[Mappo, RewardFn] | None = None
     scores: list[float] = []
+    kept = 0
     for i, seed in enumerate(seeds):
         trainer, reward = retrainer(task, disc, cfg, seed, device, form)
         for _ in range(probe):
             trainer.train_iteration(reward)
             if on_round is not None:
-                on_round(trainer)
+                on_round()
         scores.append(float(np.mean([h["reward_mean"] for h in trainer.history[-PROBE_TAIL:]])))
-        if best is None or scores[i] > scores[best[0]] or math.isnan(scores[best[0]]):
-            best = (i, trainer, reward)
+        if best is None or scores[i] > scores[kept] or math.isnan(scores[kept]):
+            kept, best = i, (trainer, reward)
     if best is None:
         raise ValueError("best_start: no seeds")
-    return best[1], best[2], scores, best[0]
+    return *best, scores, kept

@@ -220,7 +220,7 @@ study:
                                       # (seeds 100, 101, eval seed 777) by a rule fixed beforehand: the M of the largest
                                       # mean score gap S- minus baseline
     rendezvous: 300
-    vicsek: 30                        # (vicsek's pilot gaps: -0.14, +0.19, +0.07, -0.07, +0.13 at M = 10 ... 1000)
+    vicsek: 30                        # (vicsek's pilot gaps: -0.13, +0.19, +0.06, -0.07, +0.13 at M = 10 ... 1000)
     pursuit: 1000                     # (the one M its adversarial pilot ran: gap +0.10; BC + SGDA - BC +0.19)
   confirm_seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]  # the seeds at the confirmatory M: 5 against 5 can give no rank p below
                                       # 1/252, too few for the Holm family of the grid's claims

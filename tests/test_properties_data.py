@@ -60,15 +60,15 @@ def make_demos(task, lengths: list[int], gaps: list[int], with_obs: bool, seed: 
 
 @st.composite
 def demo_files(draw):
-    name = draw(st.sampled_from(TASK_NAMES), label="task")
-    task = small_task(name, draw(st.integers(2, 4), label="n_agents"))
-    e = draw(st.integers(1, 6), label="episodes")
-    lengths = draw(st.lists(st.integers(1, 9), min_size=e, max_size=e), label="lengths")
-    gaps = draw(st.lists(st.sampled_from([0, 0, 0, 1, 5]), min_size=e, max_size=e), label="id gaps")
-    with_obs = draw(st.booleans(), label="with_obs")
-    augmented = draw(st.booleans(), label="augmented")
-    row_group = draw(st.integers(1, 40), label="row_group_size")
-    block = draw(st.sampled_from([parquet.CHECK_BLOCK, 1, 2, 3, 7, 16]), label="checksum block")
+    name = draw(st.sampled_from(TASK_NAMES))
+    task = small_task(name, draw(st.integers(2, 4)))
+    e = draw(st.integers(1, 6))
+    lengths = draw(st.lists(st.integers(1, 9), min_size=e, max_size=e))
+    gaps = draw(st.lists(st.sampled_from([0, 0, 0, 1, 5]), min_size=e, max_size=e))
+    with_obs = draw(st.booleans())
+    augmented = draw(st.booleans())
+    row_group = draw(st.integers(1, 40))
+    block = draw(st.sampled_from([parquet.CHECK_BLOCK, 1, 2, 3, 7, 16]))
     return task, lengths, gaps, with_obs, augmented, row_group, block
 
 

@@ -100,6 +100,9 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
     if not runs:
         raise SgfError(f"study: no cells of tasks {cfg.tasks} at N = {cfg.agents} under "
                        f"{', '.join(map(str, inputs))} (run `sgf sweep --study` first)")
+    mixed = st.team_mismatches(runs)
+    if mixed:
+        raise SgfError(f"study: {mixed[0]}; rerun them from the same team, or study them apart")
     planned = sorted({(c.task, c.n_agents, (c.algo, c.variant)) for c in study_cells(replace(cfg, extent=["full"]))
                       if c.demos == cfg.confirm.get(c.task)})  # the grid's cells declare the family
     fam = st.family(runs, cfg.confirm, planned)

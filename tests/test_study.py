@@ -154,6 +154,24 @@ def test_no_cells_is_one_line(tmp_path, monkeypatch, capsys):
     assert code != 0 and "no cells" in err and not (tmp_path / "pages").exists()
 
 
+def test_cells_of_another_team_are_refused_by_name(tmp_path, monkeypatch, capsys):
+    """An expert trained again (on another CPU, say) makes other demos and another normalised scale: the
+    study names such cells instead of mixing them in; a difference far below the scale's 0.1% is no team."""
+    root = tmp_path / "study"
+    synthetic_study(root)
+    monkeypatch.chdir(tmp_path)
+    cell = root / "cells" / "rendezvous-n10-m100-ma-airl-sad-s3" / "metrics.json"
+    m = json.loads(cell.read_text())
+    cell.write_text(json.dumps({**m, "expert_return": -26.0 + 1e-4, "cell": {"id": cell.parent.name}}))
+    code, _, err = run_cli(monkeypatch, capsys, "study", str(root), "--out", "pages")
+    assert code == 0, err
+    cell.write_text(json.dumps({**m, "expert_return": -31.0, "cell": {"id": cell.parent.name}}))
+    code, _, err = run_cli(monkeypatch, capsys, "study", str(root), "--out", "other")
+    assert code == 2 and not (tmp_path / "other").exists()
+    assert len(err.strip().splitlines()) == 1
+    assert "1 of 75 cells" in err and "-31.00, not -26.00" in err and "rendezvous-n10-m100-ma-airl-sad-s3" in err
+
+
 def test_study_cells_carry_their_overrides():
     params = Params({"study": {"extent": ["full"], "root": "st", "demos": {"rendezvous": [30, 100]}, "seeds": [0],
                                "variants": ["none", "sad"]}})

@@ -114,6 +114,31 @@ def demos_to_text(points: Sequence[Point]) -> str:
     return f"≤ {d}" if d == min(p.demos for p in points) else str(d)
 
 
+TEAM_TOL = 1e-3  # of the expert-random range: below it, a normalised score moves by less than 0.001
+
+
+def team_mismatches(runs: Sequence[Mapping[str, Any]]) -> list[str]:
+    """One line per task and N whose cells were scored against different experts (at one evaluation seed):
+    cells made from different teams, say an expert trained again on another CPU, whose demos and normalised
+    scores cannot be compared. Names the cells outside the most common expert's."""
+    by: dict[tuple, list[Mapping[str, Any]]] = {}
+    for m in runs:
+        if isinstance(m.get("expert_return"), (int, float)):
+            by.setdefault((m["task"], m["n_agents"], m.get("eval_seed"), m.get("episodes")), []).append(m)
+    out = []
+    for (task, n, seed, _), ms in sorted(by.items(), key=lambda kv: str(kv[0])):
+        values = [m["expert_return"] for m in ms]
+        ref = max(values, key=values.count)
+        scale = abs(ref - ms[values.index(ref)].get("random_return", 0.0))
+        odd = [m for m in ms if abs(m["expert_return"] - ref) > TEAM_TOL * scale]
+        if odd:
+            names = sorted(str(m.get("cell", {}).get("id", "?")) for m in odd)
+            out.append(f"{task} N = {n} (evaluation seed {seed}): {len(odd)} of {len(ms)} cells scored against an "
+                       f"expert returning {odd[0]['expert_return']:.2f}, not {ref:.2f} (another team): "
+                       f"{', '.join(names[:3])}{', ...' if len(names) > 3 else ''}")
+    return out
+
+
 def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int],
            planned: Sequence[tuple[str, int, Method]] = ()) -> dict[tuple, Comparison]:
     """The study's tests on the normalised score: every claim at every (task, N, algo) at the task's

@@ -70,6 +70,8 @@ def test_sweep_failures_reruns_and_ray_alike(tmp_path, monkeypatch):
     half, done = GOOD
     assert (project / done.metrics).is_file() and (project / done.model / "policy.pt").is_file()
     assert (project / done.scores).is_file()  # what dvc.yaml declares as the cell's metrics
+    # the CPU kind it ran on: kernels, so bit-identity, differ between kinds
+    assert json.loads((project / done.metrics).read_text())["cell"]["cpu"] == torch.backends.cpu.get_cpu_capability()
     assert not (project / BAD.metrics).exists()
     assert "Traceback" in (project / "data/grid/logs" / f"{BAD.id}.log").read_text()
 

@@ -683,7 +683,8 @@ def study(
     """The sample-efficiency study's report: per task the normalised score against M (IQM and 95% CI over
     seeds, log axis), demos to 90% of the expert, the symmetry multiplier, the reward recovery, and the
     claims tested at the confirmatory M (one-sided Mann-Whitney, Holm over every claim the study's grid
-    declares, those not yet run counted at p = 1). Run the cells with `sgf sweep --study`."""
+    declares, those not yet run counted at p = 1). Run the cells with `sgf sweep --study`. Cells of one task
+    scored against different experts (a team rebuilt on another CPU kind) are refused, by name."""
     from sgf_cli.config import StudyConfig
     from stages import study as stage
 

@@ -45,9 +45,8 @@ def main() -> None:
         cols = []
         for a in args.alpha:
             tau = rand + a * (expert - rand)
-            pick = next((s for s, p in zip(seeds, probes, strict=True) if p >= tau), None)
-            where = f"start {seeds.index(pick) + 1}" if pick is not None else "none cleared: the best"
-            pick = kept if pick is None else pick
+            first = [i for i, p in enumerate(probes) if p >= tau]
+            pick, where = (seeds[first[0]], f"start {first[0] + 1}") if first else (kept, "none cleared: the best")
             score = known.get(pick)
             cols.append(f"{pick} ({where}), {'?' if score is None else f'{score:.3f}'}")
         name = "S-MA-AIRL" if ev["variant"] == "sad" else "MA-AIRL"

@@ -103,18 +103,18 @@ def run_cell(job: CellJob) -> dict[str, Any]:
     if "curve" in trained:
         metrics["curve"] = trained["curve"]  # the true return per round
     metrics["cell"] = {"id": cell.id, "root": cell.root, "config_hash": job.hash, "team_hash": job.team_hash,
-                       "train_s": round(t1 - t0, 2), "evaluate_s": round(t2 - t1, 2), "sgf_version": __version__,
-                       **host()}
+                       "train_s": round(t1 - t0, 2), "evaluate_s": round(t2 - t1, 2), **host()}
     write_metrics(cell.dir, metrics)  # scores.json, then metrics.json: the cell is complete
     return metrics
 
 
 def host() -> dict[str, str]:
-    """What a cell's numbers depend on beyond its configs: torch's kernels differ between CPU kinds (AVX2 and
-    AVX-512 round differently), so a cell, or a MAPPO expert, is remade bit for bit only on the same kind."""
+    """What a cell's numbers depend on beyond its configs: the code, and torch's kernels, which differ between
+    CPU kinds (AVX2 and AVX-512 round differently), so a cell, or a MAPPO expert, is remade bit for bit only
+    on the same kind."""
     import torch
 
-    return {"torch": torch.__version__, "cpu": torch.backends.cpu.get_cpu_capability()}
+    return {"sgf_version": __version__, "torch": torch.__version__, "cpu": torch.backends.cpu.get_cpu_capability()}
 
 
 def _retrain(job: CellJob) -> dict[str, Any]:

@@ -120,3 +120,32 @@ def test_loss_falls_on_a_fixed_batch(algo, sad):
         first = stats["loss"] if first is None else first
     assert stats["loss"] < 0.5 * first
     assert stats["acc_expert"] > 0.9 and stats["acc_generated"] > 0.9
+
+
+@pytest.mark.parametrize("sad", [False, True])
+def test_gathered_logp_gives_the_steps_and_reward_of_a_logp_per_minibatch(sad):
+    """The trainer gathers AIRL's log pi of the expert and generated minibatches from one pass over each set: the
+    discriminator's steps and the reward must be those of computing it minibatch by minibatch."""
+    from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer, rollout_transitions
+    from sgf_cli.marl.mappo import MappoConfig
+
+    task = get_task("rendezvous", n_agents=3)
+    cfg = AdversarialConfig(DiscriminatorSpec(algo="ma-airl", hidden=(16, 16)), sad=sad, disc_steps=3, disc_batch=40)
+    trainers = [AdversarialTrainer(task, batch_of(task, 50, 0, "scripted"), MappoConfig(num_envs=4, rollout_steps=10),
+                                   cfg, seed=3) for _ in range(2)]
+    rollout = trainers[0].mappo.collect()
+    reward, stats = trainers[0].reward(rollout)
+    ref = trainers[1]
+    generated = rollout_transitions(rollout)
+    for _ in range(cfg.disc_steps):  # the loop with the actor's log pi of every minibatch, as logp_fn gives it
+        ie = torch.randint(len(ref.expert), (cfg.disc_batch,), generator=ref.generator)
+        ig = torch.randint(len(generated), (cfg.disc_batch,), generator=ref.generator)
+        loss, _ = ref.disc.loss(ref.expert.index(ie), generated.index(ig), ref.logp, sad, ref.generator)
+        ref.opt.zero_grad()
+        loss.backward()
+        ref.opt.step()
+    with torch.no_grad():
+        ref_reward = ref.disc.policy_reward(generated, ref.logp(generated.obs, generated.action))
+    for (k, a), b in zip(trainers[0].disc.state_dict().items(), ref.disc.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7, msg=k)
+    torch.testing.assert_close(reward, ref_reward.reshape(reward.shape), rtol=1e-6, atol=1e-6)

@@ -146,7 +146,7 @@ def test_nan_in_a_loss_stops_the_run_and_keeps_an_earlier_output(demos, tmp_path
     before = (out / "policy.pt").read_bytes()
     from sgf_cli.irl import discriminator as dmod
 
-    def nan_loss(self, expert, generated, logp_fn, sad, generator=None):
+    def nan_loss(self, expert, generated, logp_fn, sad, generator=None, expert_logp=None, generated_logp=None):
         z = self.logits(expert, None).sum() * float("nan")
         return z, {"loss": float("nan"), "acc_expert": 0.0, "acc_generated": 0.0, "loss_sym": 0.0}
 

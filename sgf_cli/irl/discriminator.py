@@ -65,11 +65,15 @@ class Discriminator(nn.Module):
 
     def loss(
         self, expert: TransitionBatch, generated: TransitionBatch, logp_fn: LogProb | None, sad: bool,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | None = None, expert_logp: torch.Tensor | None = None,
+        generated_logp: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """L (+ L_S when sad): cross-entropy of expert-vs-generated on the samples and, for SAD, on
-        fresh images of both under a non-identity group element drawn per sample."""
-        le, lg = self._logits_with_logp(expert, logp_fn), self._logits_with_logp(generated, logp_fn)
+        fresh images of both under a non-identity group element drawn per sample. `expert_logp`/`generated_logp`:
+        log pi of a side's samples where the caller has it already (else logp_fn computes it, as for the images)."""
+        le = self._logits_with_logp(expert, logp_fn) if expert_logp is None else self.logits(expert, expert_logp)
+        lg = (self._logits_with_logp(generated, logp_fn) if generated_logp is None
+              else self.logits(generated, generated_logp))
         base = _bce(le, lg)
         stats = {"loss": float(base.detach()), "acc_expert": float((le > 0).float().mean()),
                  "acc_generated": float((lg < 0).float().mean())}

@@ -74,14 +74,22 @@ class AdversarialTrainer:
         with torch.no_grad():
             return self.mappo.actor.log_prob(obs, action)
 
-    def train_discriminator(self, generated: TransitionBatch) -> dict[str, float]:
+    def train_discriminator(self, generated: TransitionBatch,
+                            generated_logp: torch.Tensor | None = None) -> dict[str, float]:
+        """disc_steps steps on minibatches of expert and `generated` transitions. AIRL's log pi of a minibatch is
+        gathered from `generated_logp` [B, N] (every generated row's, where the caller has it) and, where the steps
+        draw more expert rows than there are, from one pass over the expert's: the actor is fixed through the steps."""
         sums: dict[str, float] = {}
         logp_fn = self.logp if self.uses_logp else None
+        expert_logp = None
+        if self.uses_logp and len(self.expert) < self.cfg.disc_steps * self.cfg.disc_batch:
+            expert_logp = in_blocks(self.logp, self.expert.obs, self.expert.action, rows_per_item=self.task.n_agents)
+        pick = lambda x, i: None if x is None else x.index_select(0, i)  # noqa: E731
         for _ in range(self.cfg.disc_steps):
             ie = torch.randint(len(self.expert), (self.cfg.disc_batch,), generator=self.generator).to(self.device)
             ig = torch.randint(len(generated), (self.cfg.disc_batch,), generator=self.generator).to(self.device)
             loss, stats = self.disc.loss(self.expert.index(ie), generated.index(ig), logp_fn, self.cfg.sad,
-                                         self.generator)
+                                         self.generator, pick(expert_logp, ie), pick(generated_logp, ig))
             if not math.isfinite(float(loss.detach())):
                 raise FloatingPointError(f"discriminator loss is {float(loss.detach())} at round {self.round + 1}")
             self.opt.zero_grad(set_to_none=True)
@@ -95,19 +103,19 @@ class AdversarialTrainer:
                ) -> tuple[torch.Tensor, dict[str, float]]:
         """The generator's reward of a round: the discriminator first trains on the rollout, then scores it.
         Its stats are the discriminator's, and `disc_s`, the training's part of the loop's `reward_s`."""
-        generated = rollout_transitions(rollout)
+        generated, n = rollout_transitions(rollout), self.task.n_agents
+        # The actor is one function until the update: each generated row's log pi once, for the steps and the reward.
+        logp = in_blocks(self.logp, generated.obs, generated.action, rows_per_item=n) if self.uses_logp else None
         t0 = clock()
-        stats = self.train_discriminator(generated)
+        stats = self.train_discriminator(generated, logp)
         stats["disc_s"] = clock() - t0
         with torch.no_grad():
-            r = in_blocks(self._policy_reward, generated, rows_per_item=self.task.n_agents)
+            r = (in_blocks(self.disc.policy_reward, generated, rows_per_item=n) if logp is None
+                 else in_blocks(self.disc.policy_reward, generated, logp, rows_per_item=n))
         r = r.reshape(rollout.reward.shape)
         if not bool(torch.isfinite(r).all()):
             raise FloatingPointError(f"discriminator reward is not finite at round {self.round + 1}")
         return r, stats
-
-    def _policy_reward(self, batch: TransitionBatch) -> torch.Tensor:
-        return self.disc.policy_reward(batch, self.logp(batch.obs, batch.action) if self.uses_logp else None)
 
     @property
     def round(self) -> int:

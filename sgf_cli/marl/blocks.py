@@ -3,7 +3,8 @@
 A network's pass over a whole rollout (32,000 agent-rows at N = 10) spills its activations out of the L2
 cache; in blocks of about 2,000 rows they stay there, and the same pass is 1.7-2.7x faster. Each row's output
 is computed alone either way, so the values are the same bit for bit (checked in tests/test_blocks.py). Only
-for passes without gradients: a backward pass in blocks would sum the weight gradients in another order.
+for passes without gradients: a backward pass in blocks would sum the weight gradients in another order,
+and a PPO minibatch's forward and backward in blocks measured 7-10% slower (that update is bound by arithmetic).
 """
 
 from __future__ import annotations

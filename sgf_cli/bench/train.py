@@ -5,7 +5,8 @@ rollout), the discriminator steps, the discriminator's reward of the rollout, th
 clock is this process's CPU time (`time.process_time`): on a shared machine wall time measures the
 neighbours as much as the code. The expert demonstrations are made in memory (the task's scripted law,
 optionally under the SGDA group), so no files are needed; their content does not change a round's cost,
-only their count does (through nothing but memory: minibatches are drawn by index).
+only their count does (memory, and for AIRL one actor pass over the whole expert set a round where it holds
+fewer rows than the discriminator steps draw: minibatches are drawn by index).
 """
 
 from __future__ import annotations

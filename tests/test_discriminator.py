@@ -122,12 +122,18 @@ def test_loss_falls_on_a_fixed_batch(algo, sad):
     assert stats["acc_expert"] > 0.9 and stats["acc_generated"] > 0.9
 
 
+@pytest.mark.parametrize("rows", [None, 12])
 @pytest.mark.parametrize("sad", [False, True])
-def test_gathered_logp_gives_the_steps_and_reward_of_a_logp_per_minibatch(sad):
+def test_gathered_logp_gives_the_steps_and_reward_of_a_logp_per_minibatch(sad, rows, monkeypatch):
     """The trainer gathers AIRL's log pi of the expert and generated minibatches from one pass over each set: the
-    discriminator's steps and the reward must be those of computing it minibatch by minibatch."""
+    discriminator's steps and the reward must be those of computing it minibatch by minibatch (rows=12: that
+    pass in many blocks of 4 transitions, so a gather crosses blocks)."""
     from sgf_cli.irl.trainer import AdversarialConfig, AdversarialTrainer, rollout_transitions
+    from sgf_cli.marl import blocks
     from sgf_cli.marl.mappo import MappoConfig
+
+    if rows is not None:
+        monkeypatch.setattr(blocks, "ROWS", rows)
 
     task = get_task("rendezvous", n_agents=3)
     cfg = AdversarialConfig(DiscriminatorSpec(algo="ma-airl", hidden=(16, 16)), sad=sad, disc_steps=3, disc_batch=40)

@@ -105,7 +105,7 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
         raise SgfError(f"study: {mixed[0]}; rerun them from the same team, or study them apart")
     planned = sorted({(c.task, c.n_agents, (c.algo, c.variant)) for c in study_cells(replace(cfg, extent=["full"]))
                       if c.demos == cfg.confirm.get(c.task)})  # the grid's cells declare the family
-    fam = st.family(runs, cfg.confirm, planned)
+    fam = st.family(runs, cfg.confirm, planned, len(cfg.confirm_seeds))  # decided only at the declared seeds
     paper = read_paper(paper_text(ReportConfig()))
     teams = sorted({(m["task"], m["n_agents"]) for m in runs}, key=lambda k: (cfg.tasks.index(k[0]), k[1]))
     summary: dict[str, Any] = {"cells": len(runs), "teams": [], "tests": [], "test": st.TEST_NAME}

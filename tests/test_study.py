@@ -51,6 +51,24 @@ def test_holm_counts_untested_comparisons_only_in_a_declared_family():
     assert adj[:2] == pytest.approx([0.04, 0.09]) and all(math.isnan(x) for x in adj[2:])
 
 
+def test_a_claim_short_of_its_declared_seeds_is_untested_with_its_effect_shown():
+    """5 against 10 seeds apart gives p = 1/3003, which holds alone; with 10 seeds declared it is an interim
+    look and stays untested (no p), while 10 against 10 is decided."""
+    def cells(variant, base, seeds):
+        return [{"task": "rendezvous", "n_agents": 10, "demos": 100, "algo": "ma-airl", "variant": variant,
+                 "seed": s, "normalized_score": base + 0.01 * s} for s in range(seeds)]
+
+    confirm = {"rendezvous": 100}
+    interim = st.family(cells("normal", 0.9, 5) + cells("none", 0.1, 10), confirm, min_seeds=10)
+    decided = st.family(cells("normal", 0.9, 10) + cells("none", 0.1, 10), confirm, min_seeds=10)
+    key = ("rendezvous", 10, 100, ("ma-airl", "normal"), ("ma-airl", "none"))
+    v = interim[key].verdict
+    assert v.holds is None and math.isnan(v.p) and v.diff == pytest.approx(0.8 - 0.025)
+    assert v.text().startswith("untested (Δ +0.78")
+    assert decided[key].verdict.holds is True
+    assert st.family(cells("normal", 0.9, 5) + cells("none", 0.1, 10), confirm)[key].verdict.holds is True
+
+
 def test_a_declared_family_counts_the_claims_whose_cells_are_not_run_yet():
     """5 v 5 apart gives p = 1/252: it holds alone, but not once the study's 18 declared claims (9 a task)
     are counted; and adding another claim's cells never makes the correction stricter."""

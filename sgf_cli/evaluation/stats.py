@@ -118,11 +118,13 @@ class Verdict:
 
 
 def verdicts(pairs: Sequence[tuple[Sequence[float], Sequence[float]]], higher_is_better: Sequence[bool] | None = None,
-             count_untested: bool = False) -> list[Verdict]:
+             count_untested: bool = False, min_n: int = 0) -> list[Verdict]:
     """One Verdict per (method, baseline) pair, Holm-corrected over the whole list: the report's family
-    (count_untested: as holm's)."""
+    (count_untested: as holm's). A pair with a side of fewer than `min_n` values (the seeds the family was
+    declared with) is untested, its effect still shown: an interim look must not decide a claim."""
     hib = list(higher_is_better) if higher_is_better is not None else [True] * len(pairs)
-    ps = [rank_p(a, b, h) for (a, b), h in zip(pairs, hib, strict=True)]
+    ps = [rank_p(a, b, h) if min(len(a), len(b)) >= min_n else math.nan
+          for (a, b), h in zip(pairs, hib, strict=True)]
     adj = holm(ps, count_untested)
     out = []
     for (a, b), h, p, q in zip(pairs, hib, ps, adj, strict=True):
@@ -172,11 +174,11 @@ class Comparison:
 Family = dict[tuple, tuple[Sequence[float], Sequence[float], bool]]
 
 
-def compare_family(family: Family, count_untested: bool = False) -> dict[tuple, Comparison]:
-    """Every comparison of a report at once, so that Holm's correction covers all of them (count_untested:
-    as holm's)."""
+def compare_family(family: Family, count_untested: bool = False, min_n: int = 0) -> dict[tuple, Comparison]:
+    """Every comparison of a report at once, so that Holm's correction covers all of them (count_untested
+    and min_n: as verdicts')."""
     keys = list(family)
-    vs = verdicts([family[k][:2] for k in keys], [family[k][2] for k in keys], count_untested)
+    vs = verdicts([family[k][:2] for k in keys], [family[k][2] for k in keys], count_untested, min_n)
     return {k: Comparison(Stat.of(family[k][0]), Stat.of(family[k][1]), v) for k, v in zip(keys, vs, strict=True)}
 
 

@@ -140,12 +140,13 @@ def team_mismatches(runs: Sequence[Mapping[str, Any]]) -> list[str]:
 
 
 def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int],
-           planned: Sequence[tuple[str, int, Method]] = ()) -> dict[tuple, Comparison]:
+           planned: Sequence[tuple[str, int, Method]] = (), min_seeds: int = 0) -> dict[tuple, Comparison]:
     """The study's tests on the normalised score: every claim at every (task, N, algo) at the task's
     confirmatory M, Holm-corrected together. `planned` (task, N, method) declares the family before its cells
     exist: every claim between two planned methods is in it, run or not, and only those; one not yet tested
     counts at p = 1, so that adding cells cannot make the correction stricter. Without a plan, the family is
-    the claims the runs allow. Keyed (task, N, M, (algo, method variant), (algo, baseline variant))."""
+    the claims the runs allow. A claim with a side of fewer than `min_seeds` seeds stays untested (an interim
+    look), its effect shown. Keyed (task, N, M, (algo, method variant), (algo, baseline variant))."""
     g: dict[tuple, list[float]] = {(t, n, confirm[t], *method): [] for t, n, method in planned if t in confirm}
     for m in runs:
         v = m.get("normalized_score")
@@ -162,7 +163,7 @@ def family(runs: Sequence[Mapping[str, Any]], confirm: Mapping[str, int],
         for method, baseline in pairs:
             if (t, n, d, *method) in g and (t, n, d, *baseline) in g:
                 fam[t, n, d, method, baseline] = (g[t, n, d, *method], g[t, n, d, *baseline], True)
-    return compare_family(fam, count_untested=bool(planned))
+    return compare_family(fam, count_untested=bool(planned), min_n=min_seeds)
 
 
 def claim_text(method: Method, baseline: Method) -> str:

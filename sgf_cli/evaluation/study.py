@@ -274,7 +274,9 @@ def task_markdown(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int, f
         f"A claim 'holds' only at p < 0.05 by the {TEST_NAME}, over all {len(fam)} comparisons the study "
         "declares (every task" + (f"; the {untested} not yet tested count at p = 1, so that adding cells "
                                    "cannot make the correction stricter" if untested else "")
-        + "); otherwise it is 'not shown', with the difference of the mean scores and its 95% bootstrap CI.\n",
+        + "); otherwise it is 'not shown', with the difference of the mean scores and its 95% bootstrap CI. "
+        "A claim is tested only once both its sides have every declared seed (`study.confirm_seeds`); "
+        "until then it reads 'untested', with its effect.\n",
         verdict_table(fam, task, n_agents),
         "\n## Every point\n",
         score_table(cs, paper, task, n_agents),

@@ -71,9 +71,8 @@ class Discriminator(nn.Module):
         """L (+ L_S when sad): cross-entropy of expert-vs-generated on the samples and, for SAD, on
         fresh images of both under a non-identity group element drawn per sample. `expert_logp`/`generated_logp`:
         log pi of a side's samples where the caller has it already (else logp_fn computes it, as for the images)."""
-        le = self._logits_with_logp(expert, logp_fn) if expert_logp is None else self.logits(expert, expert_logp)
-        lg = (self._logits_with_logp(generated, logp_fn) if generated_logp is None
-              else self.logits(generated, generated_logp))
+        le = self._logits_with_logp(expert, logp_fn, expert_logp)
+        lg = self._logits_with_logp(generated, logp_fn, generated_logp)
         base = _bce(le, lg)
         stats = {"loss": float(base.detach()), "acc_expert": float((le > 0).float().mean()),
                  "acc_generated": float((lg < 0).float().mean())}
@@ -90,8 +89,12 @@ class Discriminator(nn.Module):
             stats["loss_sym"] = 0.0
         return total, stats
 
-    def _logits_with_logp(self, batch: TransitionBatch, logp_fn: LogProb | None) -> torch.Tensor:
-        return self.logits(batch, None if logp_fn is None else logp_fn(batch.obs, batch.action))
+    def _logits_with_logp(self, batch: TransitionBatch, logp_fn: LogProb | None,
+                          logp: torch.Tensor | None = None) -> torch.Tensor:
+        """The logits with `logp` where given, else with logp_fn's (None: GAIL's, which need none)."""
+        if logp is None and logp_fn is not None:
+            logp = logp_fn(batch.obs, batch.action)
+        return self.logits(batch, logp)
 
 
 class GailDiscriminator(Discriminator):

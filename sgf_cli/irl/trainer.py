@@ -110,8 +110,8 @@ class AdversarialTrainer:
         stats = self.train_discriminator(generated, logp)
         stats["disc_s"] = clock() - t0
         with torch.no_grad():
-            r = (in_blocks(self.disc.policy_reward, generated, rows_per_item=n) if logp is None
-                 else in_blocks(self.disc.policy_reward, generated, logp, rows_per_item=n))
+            r = in_blocks(self.disc.policy_reward, *((generated,) if logp is None else (generated, logp)),
+                          rows_per_item=n)
         r = r.reshape(rollout.reward.shape)
         if not bool(torch.isfinite(r).all()):
             raise FloatingPointError(f"discriminator reward is not finite at round {self.round + 1}")

@@ -100,6 +100,17 @@ def test_rank_test_is_one_sided_and_needs_two_a_side():
     assert sst.rank_p(a, b) == pytest.approx(stats.mannwhitneyu(a, b, alternative="greater").pvalue)
 
 
+def test_rank_test_is_exact_at_ten_seeds_a_side_without_ties():
+    a, b = [1.0 + 0.1 * i for i in range(10)], [0.1 * i for i in range(10)]
+    # 184,756 arrangements: more than a permutation test draws, whose p could go no lower than 1/20,001
+    assert sst.rank_p(a, b) == pytest.approx(1 / math.comb(20, 10))
+    # U = 91 of 100: the arrangements at least as extreme are those 0..9 short of complete, p(0) + ... + p(9) = 97
+    # (p the partition numbers: no part above 10, no more than 10 parts)
+    assert sst.rank_p(a[:9] + [0.05], b) == pytest.approx(97 / math.comb(20, 10))
+    tied = sst.rank_p([1.0] * 10, [0.0] * 10)  # ties: drawn permutations, floored at 1 / (draws + 1)
+    assert 1 / (sst.PERMUTATIONS + 1) <= tied < 1e-3
+
+
 def test_iqm_and_its_ci():
     x = [0.1, 0.9, 0.91, 0.92, 5.0, 0.93, 0.94, 0.95]
     assert sst.iqm(x) == pytest.approx(np.mean(sorted(x)[2:6]))

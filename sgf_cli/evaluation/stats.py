@@ -2,7 +2,7 @@
 
 A baseline that sometimes learns and sometimes does not has a spread many times its S- method's; Welch's
 t-test is weak there (p = 0.06 where every S- run beat every baseline run). So a claimed direction is
-tested with the one-sided Mann-Whitney U test (exact for small samples), a family of such tests is
+tested with the one-sided Mann-Whitney U test (exact: see rank_p), a family of such tests is
 corrected with Holm's step-down method, and every comparison carries an effect size with a bootstrap
 confidence interval, so a claim that is not shown still says how large the difference looked.
 """
@@ -18,7 +18,8 @@ import numpy as np
 
 ALPHA = 0.05
 RESAMPLES = 4000
-TEST_NAME = "one-sided Mann-Whitney U (exact permutation), Holm-corrected"
+PERMUTATIONS = RESAMPLES * 5  # with ties, the permutation distribution is exact up to this many arrangements
+TEST_NAME = "one-sided Mann-Whitney U (exact; with ties, by permutation), Holm-corrected"
 
 
 def finite(values: Sequence[float | None]) -> np.ndarray:
@@ -58,9 +59,12 @@ def rank_p(method: Sequence[float], baseline: Sequence[float], higher_is_better:
     from scipy import stats
 
     alt: Literal["greater", "less"] = "greater" if higher_is_better else "less"
-    # The permutation distribution (exact while the arrangements number at most RESAMPLES * 5): scipy's
-    # "auto" falls back to the normal approximation on ties, which halved p for 5 ones against 5 zeros.
-    perm = stats.PermutationMethod(n_resamples=RESAMPLES * 5, rng=np.random.default_rng(0))
+    if np.unique(np.concatenate([a, b])).size == a.size + b.size:  # no ties: U's exact null distribution
+        return float(stats.mannwhitneyu(a, b, alternative=alt, method="exact").pvalue)
+    # Ties: the permutation distribution, exact while the arrangements number at most PERMUTATIONS and drawn
+    # from that many otherwise (p >= 1 / (PERMUTATIONS + 1)); scipy's "auto" takes the normal approximation,
+    # which halved p for 5 ones against 5 zeros.
+    perm = stats.PermutationMethod(n_resamples=PERMUTATIONS, rng=np.random.default_rng(0))
     return float(stats.mannwhitneyu(a, b, alternative=alt, method=perm).pvalue)
 
 

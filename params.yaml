@@ -203,7 +203,7 @@ paper:
 # combination of the lists is a cell; its teams and cells take the params above plus `sets`. The claims are
 # tested (rank test, Holm) only at each task's M in `confirm`, chosen beforehand on validation seeds in another
 # root: sgf sweep --study --set study.root=docs/results/study-pilot --set 'study.seeds=[100,101]' \
-#   --set evaluate.seed=777
+#   --set 'study.confirm_seeds=[]' --set evaluate.seed=777
 study:
   extent: []                          # [full] adds the study's cells to sgf sweep (what --study does)
   root: docs/results/study            # cells' metrics.json are committed there (models and demos are not)

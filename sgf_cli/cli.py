@@ -590,8 +590,9 @@ def cell(
     task: Annotated[str, typer.Option(help="rendezvous | pursuit | vicsek.")],
     n_agents: Annotated[int, typer.Option("--n-agents", help="Number of agents N.")],
     demos: Annotated[int, typer.Option(help="M, demonstrations to train on (train.demo_unit).")],
-    algo: Annotated[str, typer.Option(help="ma-gail | ma-airl.")],
-    variant: Annotated[str, typer.Option(help="none (no symmetry) | normal (SGDA only) | sad (SGDA + SAD).")],
+    algo: Annotated[str, typer.Option(help="ma-gail | ma-airl | bc (behaviour cloning, the reference).")],
+    variant: Annotated[str, typer.Option(
+        help="none (no symmetry) | normal (SGDA only) | sad (SGDA + SAD; not for bc).")],
     seed: Annotated[int, typer.Option(help="Training seed.")],
     root: Annotated[str, typer.Option(help="Grid root: reads ROOT/teams/TASK-nN/, writes ROOT/cells/ID/.")] = (
         "data/grid"),

@@ -128,12 +128,16 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
             summary["teams"].append({"task": task, "n_agents": n, "methods": [
                 {"algo": a, "variant": v, "label": method_label(a, v), "demos_to_90": st.demos_to(pts),
                  "points": [{"demos": p.demos, "n": len(p.scores), "iqm": p.iqm, "ci": list(p.ci),
-                             "rho": p.rho, "train_s": p.train_s} for p in pts]} for (a, v), pts in cs.items()]})
+                             "rho": p.rho, "train_s": p.train_s, "cpu_s": p.cpu_s} for p in pts]}
+                for (a, v), pts in cs.items()]})
         for (t, n, d, (a, m), (ba, b)), c in fam.items():
             v = c.verdict
             summary["tests"].append({"task": t, "n_agents": n, "demos": d, "algo": a, "method": m, "baseline": b,
                                      "baseline_algo": ba, "holds": c.holds, "p": v.p, "p_holm": v.p_holm,
                                      "diff": v.diff, "diff_ci": list(v.ci)})
+        index.append("## What the cells cost\n\n" + st.cost_text(runs) + "\n")
+        cpu = [c for c in map(st.cpu_seconds, runs) if c is not None]
+        summary["cpu"] = {"cells": len(cpu), "cpu_s": sum(cpu)}
         (tmp / "README.md").write_text("\n".join(index))
         (tmp / "study.json").write_text(json.dumps(finite_json(summary), indent=1) + "\n")
     held = sum(1 for x in summary["tests"] if x["holds"])

@@ -38,6 +38,23 @@ def synthetic_study(root: Path, seeds=(0, 1, 2, 3, 4)) -> None:
                     "eval_seed": 777}))
 
 
+def test_cells_cpu_seconds_add_up_and_old_cells_are_left_out():
+    timed = {"cell": {"train_cpu_s": 200.0, "evaluate_cpu_s": 5.0}}
+    retrained = {"cell": {"train_cpu_s": 200.0, "evaluate_cpu_s": 5.0},
+                 "retrained": {"train_cpu_s": 100.0, "evaluate_cpu_s": 4.0}}
+    old = {"cell": {"train_s": 250.0}}  # wall time only: a cell made before sgf recorded CPU time
+    assert st.cpu_seconds(timed) == 205.0 and st.cpu_seconds(retrained) == 309.0
+    assert st.cpu_seconds(old) is None
+    assert st.cpu_seconds({"cell": {"train_cpu_s": 200.0, "evaluate_cpu_s": 5.0}, "retrained": {"train_s": 9}}) is None
+    text = st.cost_text([timed, retrained, old])
+    assert "2 of the 3 cells recorded their CPU time: 514 CPU-s (0.1 CPU-hours), a median of 257 a cell" in text
+    assert "None of the 1 cells" in st.cost_text([old])
+    cells = [{"task": "t", "n_agents": 1, "algo": "ma-airl", "variant": "sad", "demos": 10, "seed": s,
+              "normalized_score": 0.5, **c} for s, c in enumerate([timed, retrained, old])]
+    (point,) = st.curves(cells, "t", 1)[("ma-airl", "sad")]
+    assert point.cpu_s == pytest.approx(257.0)  # the mean of the cells that recorded it
+
+
 def test_holm_matches_the_step_down_definition():
     p = [0.01, 0.04, 0.03, 0.005, math.nan]
     adj = sst.holm(p)

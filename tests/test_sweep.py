@@ -71,7 +71,9 @@ def test_sweep_failures_reruns_and_ray_alike(tmp_path, monkeypatch):
     assert (project / done.metrics).is_file() and (project / done.model / "policy.pt").is_file()
     assert (project / done.scores).is_file()  # what dvc.yaml declares as the cell's metrics
     # the CPU kind it ran on: kernels, so bit-identity, differ between kinds
-    assert json.loads((project / done.metrics).read_text())["cell"]["cpu"] == torch.backends.cpu.get_cpu_capability()
+    record = json.loads((project / done.metrics).read_text())["cell"]
+    assert record["cpu"] == torch.backends.cpu.get_cpu_capability()
+    assert record["train_cpu_s"] > 0 and record["evaluate_cpu_s"] > 0  # the cost, which wall time is not under load
     assert not (project / BAD.metrics).exists()
     assert "Traceback" in (project / "data/grid/logs" / f"{BAD.id}.log").read_text()
 

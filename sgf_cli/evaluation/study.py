@@ -43,9 +43,28 @@ class Point:
     rho: float  # IQM of the learned reward's Pearson correlation with the true one on expert transitions
     train_s: float  # mean wall seconds of a cell's training
     retrained: tuple[float, ...] = ()  # scores of fresh policies trained on the frozen learned reward
+    cpu_s: float = math.nan  # mean CPU seconds of a whole cell, over the cells that recorded them
 
 
 Method = tuple[str, str]  # (algo, variant)
+
+
+def cpu_seconds(m: Mapping[str, Any]) -> float | None:
+    """A cell's CPU seconds: training, evaluation and its retraining; None for a cell made before sgf recorded
+    them (its wall time grows with the machine's load, so it is no measure of cost)."""
+    parts = [m.get("cell", {})] + ([m["retrained"]] if isinstance(m.get("retrained"), dict) else [])
+    times = [p.get(k) for p in parts for k in ("train_cpu_s", "evaluate_cpu_s")]
+    return float(sum(times)) if all(isinstance(t, (int, float)) for t in times) else None
+
+
+def cost_text(runs: Sequence[Mapping[str, Any]]) -> str:
+    """What the cells cost, from those that recorded their CPU seconds."""
+    cpu = [c for c in map(cpu_seconds, runs) if c is not None]
+    if not cpu:
+        return f"None of the {len(runs)} cells records its CPU time (those made before sgf recorded it do not)."
+    return (f"{len(cpu)} of the {len(runs)} cells recorded their CPU time: {sum(cpu):,.0f} CPU-s "
+            f"({sum(cpu) / 3600:.1f} CPU-hours), a median of {np.median(cpu):,.0f} a cell. Not counted: the "
+            "teams (experts and demos), and the cells made before sgf recorded it.")
 
 
 def _vals(runs: Sequence[Mapping[str, Any]], key: str) -> tuple[float, ...]:
@@ -64,9 +83,11 @@ def curves(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int) -> dict[
         train = [m.get("cell", {}).get("train_s") for m in rs]
         train = [t for t in train if isinstance(t, (int, float))]
         retrained = _vals([m["retrained"] for m in rs if isinstance(m.get("retrained"), dict)], "normalized_score")
+        cpu = [c for c in map(cpu_seconds, rs) if c is not None]
         out.setdefault((a, v), []).append(Point(d, scores, iqm(scores), iqm_ci(scores), _vals(rs, "return_mean"),
                                                 iqm(_vals(rs, "reward_pearson_expert")),
-                                                float(np.mean(train)) if train else math.nan, retrained))
+                                                float(np.mean(train)) if train else math.nan, retrained,
+                                                float(np.mean(cpu)) if cpu else math.nan))
     return dict(sorted(out.items(), key=lambda kv: (ALGOS.index(kv[0][0]), VARIANTS.index(kv[0][1]))))
 
 
@@ -199,10 +220,10 @@ def score_table(cs: Mapping[Method, list[Point]], paper: Sequence[PaperValue] = 
                          ", ".join(f"{x:.2f}" for x in p.scores), ret,
                          _paper_return(paper, task, n_agents, p.demos, a, v), _f(p.rho),
                          f"{_f(iqm(p.retrained))} (n = {len(p.retrained)})" if p.retrained else "—",
-                         _f(p.train_s, 0)])
+                         _f(p.train_s, 0), _f(p.cpu_s, 0)])
     header = ["method", "M", "seeds", "normalised score: IQM [95% CI]", "per seed", "true return (mean)",
               "true return (paper)", "reward ρ (IQM)", "retrained on the learned reward: score (IQM)",
-              "train wall s / cell (grows with load)"]
+              "train wall s / cell (grows with load)", "CPU-s / cell (cells that recorded it)"]
     return markdown_table(header, rows)
 
 
@@ -280,6 +301,7 @@ def task_markdown(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int, f
         verdict_table(fam, task, n_agents),
         "\n## Every point\n",
         score_table(cs, paper, task, n_agents),
+        "\n" + cost_text([m for m in runs if m.get("task") == task and m.get("n_agents") == n_agents]) + "\n",
         "\n## Remake\n",
         f"```sh\n{remake}\n```\n",
     ])

@@ -13,8 +13,9 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
+from typing import Any, TypeVar
 
 import typer
 
@@ -88,11 +89,9 @@ def run_cell(job: CellJob) -> dict[str, Any]:
                f"`sgf sweep{' --study' if cell.root != GRID_ROOT else ''}`, which makes the team first")
         raise SgfError(f"cell {cell.id}: no demos {demos} (make its team first: {how})")
     cell.metrics.unlink(missing_ok=True)  # from here on the cell is not complete
-    t0, c0 = time.perf_counter(), time.process_time()
-    trained = train.run(job.task, job.train, demos, cell.model)
-    t1, c1 = time.perf_counter(), time.process_time()
-    metrics = dict(evaluate.run(job.task, job.evaluate, cell.model, cell.eval))
-    t2, c2 = time.perf_counter(), time.process_time()
+    trained, train_time = _timed(lambda: train.run(job.task, job.train, demos, cell.model), "train")
+    evaluation, evaluate_time = _timed(lambda: evaluate.run(job.task, job.evaluate, cell.model, cell.eval), "evaluate")
+    metrics = dict(evaluation)
     if cell.retrain:
         metrics["retrained"] = _retrain(job)
     for k, v in cell.identity().items():
@@ -102,10 +101,8 @@ def run_cell(job: CellJob) -> dict[str, Any]:
     metrics.update(rounds_used=trained["rounds_used"], stopped_by=trained["stopped_by"])
     if "curve" in trained:
         metrics["curve"] = trained["curve"]  # the true return per round
-    # wall seconds grow with the machine's load; the process's CPU seconds (every torch thread) are the cost
     metrics["cell"] = {"id": cell.id, "root": cell.root, "config_hash": job.hash, "team_hash": job.team_hash,
-                       "train_s": round(t1 - t0, 2), "evaluate_s": round(t2 - t1, 2),
-                       "train_cpu_s": round(c1 - c0, 2), "evaluate_cpu_s": round(c2 - c1, 2), **host()}
+                       **train_time, **evaluate_time, **host()}
     write_metrics(cell.dir, metrics)  # scores.json, then metrics.json: the cell is complete
     return metrics
 
@@ -124,15 +121,24 @@ def _retrain(job: CellJob) -> dict[str, Any]:
     from stages import evaluate, retrain
 
     cell = job.cell
-    t0, c0 = time.perf_counter(), time.process_time()
-    trained = retrain.run(job.train, cell.model, cell.retrained)
-    t1, c1 = time.perf_counter(), time.process_time()
-    m = evaluate.run(job.task, job.evaluate, cell.retrained, cell.retrained_eval)
+    trained, train_time = _timed(lambda: retrain.run(job.train, cell.model, cell.retrained), "train")
+    m, evaluate_time = _timed(lambda: evaluate.run(job.task, job.evaluate, cell.retrained, cell.retrained_eval),
+                              "evaluate")
     return {"normalized_score": m["normalized_score"], "return_mean": m["return_mean"],
             "return_std": m["return_std"], "rounds": trained["rounds"], "reward": trained["reward"],
-            "curve": trained["curve"], "train_s": round(t1 - t0, 2),
-            "evaluate_s": round(time.perf_counter() - t1, 2),
-            "train_cpu_s": round(c1 - c0, 2), "evaluate_cpu_s": round(time.process_time() - c1, 2)}
+            "curve": trained["curve"], **train_time, **evaluate_time}
+
+
+T = TypeVar("T")
+
+
+def _timed(fn: Callable[[], T], name: str) -> tuple[T, dict[str, float]]:
+    """fn() and its {name_s: wall seconds, name_cpu_s: this process's CPU seconds, every thread's}. Wall time
+    grows with the machine's load; CPU time is the cost, less load-dependent (a busy core still slows it).
+    With torch.threads > 1 it is the CPU used, not threads x wall reserved."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, {f"{name}_s": round(time.perf_counter() - t0, 2), f"{name}_cpu_s": round(time.process_time() - c0, 2)}
 
 
 def clear_cell(cell: Cell) -> None:

@@ -135,9 +135,9 @@ def _run(cfg: StudyConfig, inputs: list[Path], out: Path, force: bool) -> dict[s
             summary["tests"].append({"task": t, "n_agents": n, "demos": d, "algo": a, "method": m, "baseline": b,
                                      "baseline_algo": ba, "holds": c.holds, "p": v.p, "p_holm": v.p_holm,
                                      "diff": v.diff, "diff_ci": list(v.ci)})
-        index.append("## What the cells cost\n\n" + st.cost_text(runs) + "\n")
-        cpu = [c for c in map(st.cpu_seconds, runs) if c is not None]
-        summary["cpu"] = {"cells": len(cpu), "cpu_s": sum(cpu)}
+        spent = st.cost(runs)
+        index.append("## What the cells cost\n\n" + spent.text() + "\n")
+        summary["cost"] = spent.as_dict()
         (tmp / "README.md").write_text("\n".join(index))
         (tmp / "study.json").write_text(json.dumps(finite_json(summary), indent=1) + "\n")
     held = sum(1 for x in summary["tests"] if x["holds"])

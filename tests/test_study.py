@@ -46,9 +46,13 @@ def test_cells_cpu_seconds_add_up_and_old_cells_are_left_out():
     assert st.cpu_seconds(timed) == 205.0 and st.cpu_seconds(retrained) == 309.0
     assert st.cpu_seconds(old) is None
     assert st.cpu_seconds({"cell": {"train_cpu_s": 200.0, "evaluate_cpu_s": 5.0}, "retrained": {"train_s": 9}}) is None
-    text = st.cost_text([timed, retrained, old])
-    assert "2 of the 3 cells recorded their CPU time: 514 CPU-s (0.1 CPU-hours), a median of 257 a cell" in text
-    assert "None of the 1 cells" in st.cost_text([old])
+    spent = st.cost([timed, retrained, old])
+    assert spent.cpu_s == 514.0 and spent.as_dict()["timed_cells"] == 2 and spent.as_dict()["median_cpu_s"] == 257.0
+    assert "2 of the 3 cells recorded their CPU time: 514 CPU-s (0.1 CPU-hours), a median of 257 CPU-s per cell" \
+        in spent.text() and "and the 1 cell made before" in spent.text()
+    assert "made before" not in st.cost([timed]).text()
+    assert st.cost([old]).text().startswith("No cell here records its CPU time")
+    assert st.cpu_seconds({"cell": {"train_cpu_s": math.nan, "evaluate_cpu_s": 5.0}}) is None
     cells = [{"task": "t", "n_agents": 1, "algo": "ma-airl", "variant": "sad", "demos": 10, "seed": s,
               "normalized_score": 0.5, **c} for s, c in enumerate([timed, retrained, old])]
     (point,) = st.curves(cells, "t", 1)[("ma-airl", "sad")]
@@ -124,8 +128,8 @@ def test_rank_test_is_exact_at_ten_seeds_a_side_without_ties():
     # U = 91 of 100: the arrangements at least as extreme are those 0..9 short of complete, p(0) + ... + p(9) = 97
     # (p the partition numbers: no part above 10, no more than 10 parts)
     assert sst.rank_p(a[:9] + [0.05], b) == pytest.approx(97 / math.comb(20, 10))
-    tied = sst.rank_p([1.0] * 10, [0.0] * 10)  # ties: drawn permutations, floored at 1 / (draws + 1)
-    assert 1 / (sst.PERMUTATIONS + 1) <= tied < 1e-3
+    # ties: the permutation distribution, every arrangement counted, so the same complete separation's p
+    assert sst.rank_p([1.0] * 10, [0.0] * 10) == pytest.approx(1 / math.comb(20, 10))
 
 
 def test_iqm_and_its_ci():

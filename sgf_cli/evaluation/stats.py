@@ -18,7 +18,7 @@ import numpy as np
 
 ALPHA = 0.05
 RESAMPLES = 4000
-PERMUTATIONS = RESAMPLES * 5  # with ties, the permutation distribution is exact up to this many arrangements
+PERMUTATIONS = 200_000  # with ties, every arrangement is counted up to this many (10 v 10 has 184,756), else drawn
 TEST_NAME = "one-sided Mann-Whitney U (exact; with ties, by permutation), Holm-corrected"
 
 
@@ -61,9 +61,9 @@ def rank_p(method: Sequence[float], baseline: Sequence[float], higher_is_better:
     alt: Literal["greater", "less"] = "greater" if higher_is_better else "less"
     if np.unique(np.concatenate([a, b])).size == a.size + b.size:  # no ties: U's exact null distribution
         return float(stats.mannwhitneyu(a, b, alternative=alt, method="exact").pvalue)
-    # Ties: the permutation distribution, exact while the arrangements number at most PERMUTATIONS and drawn
-    # from that many otherwise (p >= 1 / (PERMUTATIONS + 1)); scipy's "auto" takes the normal approximation,
-    # which halved p for 5 ones against 5 zeros.
+    # Ties: the permutation distribution, exact while the arrangements number at most PERMUTATIONS (about 2
+    # CPU-s at 10 v 10) and drawn from that many otherwise (p >= 1 / (PERMUTATIONS + 1)); scipy's "auto" takes
+    # the normal approximation, which halved p for 5 ones against 5 zeros.
     perm = stats.PermutationMethod(n_resamples=PERMUTATIONS, rng=np.random.default_rng(0))
     return float(stats.mannwhitneyu(a, b, alternative=alt, method=perm).pvalue)
 

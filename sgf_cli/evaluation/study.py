@@ -43,7 +43,7 @@ class Point:
     rho: float  # IQM of the learned reward's Pearson correlation with the true one on expert transitions
     train_s: float  # mean wall seconds of a cell's training
     retrained: tuple[float, ...] = ()  # scores of fresh policies trained on the frozen learned reward
-    cpu_s: float = math.nan  # mean CPU seconds of a whole cell, over the cells that recorded them
+    cpu_s: float = math.nan  # mean CPU seconds of a whole cell (its retraining too), over those recording them
 
 
 Method = tuple[str, str]  # (algo, variant)
@@ -51,20 +51,45 @@ Method = tuple[str, str]  # (algo, variant)
 
 def cpu_seconds(m: Mapping[str, Any]) -> float | None:
     """A cell's CPU seconds: training, evaluation and its retraining; None for a cell made before sgf recorded
-    them (its wall time grows with the machine's load, so it is no measure of cost)."""
+    them. Less load-dependent than its wall time, though a busy core (SMT, caches) still slows it."""
     parts = [m.get("cell", {})] + ([m["retrained"]] if isinstance(m.get("retrained"), dict) else [])
     times = [p.get(k) for p in parts for k in ("train_cpu_s", "evaluate_cpu_s")]
-    return float(sum(times)) if all(isinstance(t, (int, float)) for t in times) else None
+    ok = all(isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) for t in times)
+    return float(sum(times)) if ok else None
 
 
-def cost_text(runs: Sequence[Mapping[str, Any]]) -> str:
-    """What the cells cost, from those that recorded their CPU seconds."""
-    cpu = [c for c in map(cpu_seconds, runs) if c is not None]
-    if not cpu:
-        return f"None of the {len(runs)} cells records its CPU time (those made before sgf recorded it do not)."
-    return (f"{len(cpu)} of the {len(runs)} cells recorded their CPU time: {sum(cpu):,.0f} CPU-s "
-            f"({sum(cpu) / 3600:.1f} CPU-hours), a median of {np.median(cpu):,.0f} a cell. Not counted: the "
-            "teams (experts and demos), and the cells made before sgf recorded it.")
+@dataclass(frozen=True)
+class Cost:
+    """What a set of cells cost, from those that recorded their CPU seconds."""
+
+    cells: int  # all of them
+    timed: tuple[float, ...]  # the CPU seconds of each that recorded them
+
+    @property
+    def cpu_s(self) -> float:
+        return float(sum(self.timed))
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"cells": self.cells, "timed_cells": len(self.timed), "cpu_s": self.cpu_s,
+                "median_cpu_s": float(np.median(self.timed)) if self.timed else math.nan}
+
+    def text(self) -> str:
+        if not self.timed:
+            return "No cell here records its CPU time: those made before sgf recorded it do not."
+        left_out = self.cells - len(self.timed)
+        old = f", and the {left_out} cell{'s' * (left_out != 1)} made before sgf recorded it" if left_out else ""
+        return (f"{len(self.timed)} of the {self.cells} cells recorded their CPU time: {self.cpu_s:,.0f} CPU-s "
+                f"({self.cpu_s / 3600:.1f} CPU-hours), a median of {np.median(self.timed):,.0f} CPU-s per cell "
+                f"(training, evaluation and any retraining). Not counted: the teams (experts and demos){old}.")
+
+
+def cost(runs: Sequence[Mapping[str, Any]]) -> Cost:
+    return Cost(len(runs), tuple(c for c in map(cpu_seconds, runs) if c is not None))
+
+
+def team_runs(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int) -> list[Mapping[str, Any]]:
+    """The cells of one task and N."""
+    return [m for m in runs if m.get("task") == task and m.get("n_agents") == n_agents]
 
 
 def _vals(runs: Sequence[Mapping[str, Any]], key: str) -> tuple[float, ...]:
@@ -74,16 +99,15 @@ def _vals(runs: Sequence[Mapping[str, Any]], key: str) -> tuple[float, ...]:
 def curves(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int) -> dict[Method, list[Point]]:
     """{(algo, variant): points sorted by M} of one task and N."""
     by: dict[tuple[str, str, int], list[Mapping[str, Any]]] = {}
-    for m in runs:
-        if m.get("task") == task and m.get("n_agents") == n_agents:
-            by.setdefault((m["algo"], m["variant"], int(m["demos"])), []).append(m)
+    for m in team_runs(runs, task, n_agents):
+        by.setdefault((m["algo"], m["variant"], int(m["demos"])), []).append(m)
     out: dict[Method, list[Point]] = {}
     for (a, v, d), rs in sorted(by.items()):
         scores = _vals(rs, "normalized_score")
         train = [m.get("cell", {}).get("train_s") for m in rs]
         train = [t for t in train if isinstance(t, (int, float))]
         retrained = _vals([m["retrained"] for m in rs if isinstance(m.get("retrained"), dict)], "normalized_score")
-        cpu = [c for c in map(cpu_seconds, rs) if c is not None]
+        cpu = cost(rs).timed
         out.setdefault((a, v), []).append(Point(d, scores, iqm(scores), iqm_ci(scores), _vals(rs, "return_mean"),
                                                 iqm(_vals(rs, "reward_pearson_expert")),
                                                 float(np.mean(train)) if train else math.nan, retrained,
@@ -223,7 +247,7 @@ def score_table(cs: Mapping[Method, list[Point]], paper: Sequence[PaperValue] = 
                          _f(p.train_s, 0), _f(p.cpu_s, 0)])
     header = ["method", "M", "seeds", "normalised score: IQM [95% CI]", "per seed", "true return (mean)",
               "true return (paper)", "reward ρ (IQM)", "retrained on the learned reward: score (IQM)",
-              "train wall s / cell (grows with load)", "CPU-s / cell (cells that recorded it)"]
+              "train wall s / cell (grows with load)", "CPU-s / cell: train + evaluate + retrain (cells recording it)"]
     return markdown_table(header, rows)
 
 
@@ -282,7 +306,7 @@ def figure(cs: Mapping[Method, list[Point]], task: str, n_agents: int):
 def task_markdown(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int, fam: Mapping[tuple, Comparison],
                   figure_name: str, remake: str, paper: Sequence[PaperValue] = ()) -> str:
     cs = curves(runs, task, n_agents)
-    seeds = sorted({m["seed"] for m in runs if m.get("task") == task and m.get("n_agents") == n_agents})
+    seeds = sorted({m["seed"] for m in team_runs(runs, task, n_agents)})
     untested = sum(1 for c in fam.values() if c.verdict.holds is None)
     return "\n".join([
         f"# {task}, N = {n_agents}: where symmetry pays\n",
@@ -301,7 +325,7 @@ def task_markdown(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int, f
         verdict_table(fam, task, n_agents),
         "\n## Every point\n",
         score_table(cs, paper, task, n_agents),
-        "\n" + cost_text([m for m in runs if m.get("task") == task and m.get("n_agents") == n_agents]) + "\n",
+        "\n" + cost(team_runs(runs, task, n_agents)).text() + "\n",
         "\n## Remake\n",
         f"```sh\n{remake}\n```\n",
     ])

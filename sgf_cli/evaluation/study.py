@@ -54,8 +54,8 @@ def cpu_seconds(m: Mapping[str, Any]) -> float | None:
     them. Less load-dependent than its wall time, though a busy core (SMT, caches) still slows it."""
     parts = [m.get("cell", {})] + ([m["retrained"]] if isinstance(m.get("retrained"), dict) else [])
     times = [p.get(k) for p in parts for k in ("train_cpu_s", "evaluate_cpu_s")]
-    ok = all(isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) for t in times)
-    return float(sum(times)) if ok else None
+    recorded = finite(times)  # a time missing or not finite: not recorded
+    return float(recorded.sum()) if recorded.size == len(times) else None
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,10 @@ class Cost:
     @property
     def cpu_s(self) -> float:
         return float(sum(self.timed))
+
+    @property
+    def mean_cpu_s(self) -> float:
+        return self.cpu_s / len(self.timed) if self.timed else math.nan
 
     def as_dict(self) -> dict[str, Any]:
         return {"cells": self.cells, "timed_cells": len(self.timed), "cpu_s": self.cpu_s,
@@ -107,11 +111,10 @@ def curves(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int) -> dict[
         train = [m.get("cell", {}).get("train_s") for m in rs]
         train = [t for t in train if isinstance(t, (int, float))]
         retrained = _vals([m["retrained"] for m in rs if isinstance(m.get("retrained"), dict)], "normalized_score")
-        cpu = cost(rs).timed
         out.setdefault((a, v), []).append(Point(d, scores, iqm(scores), iqm_ci(scores), _vals(rs, "return_mean"),
                                                 iqm(_vals(rs, "reward_pearson_expert")),
                                                 float(np.mean(train)) if train else math.nan, retrained,
-                                                float(np.mean(cpu)) if cpu else math.nan))
+                                                cost(rs).mean_cpu_s))
     return dict(sorted(out.items(), key=lambda kv: (ALGOS.index(kv[0][0]), VARIANTS.index(kv[0][1]))))
 
 

@@ -282,13 +282,14 @@ def verdict_table(fam: Mapping[tuple, Comparison], task: str, n_agents: int) -> 
 
 
 def figure(cs: Mapping[Method, list[Point]], task: str, n_agents: int):
-    """Normalised score against M (log axis): one colour per method, the IQM and its 95% CI band."""
+    """Normalised score against M (log axis): one colour per method, the IQM and its 95% CI band. The legend
+    sits outside the axes: inside, wherever it goes, some task has its curves there."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(7.8, 4.2), layout="constrained")
     for (a, v), pts in cs.items():
         xs = [p.demos for p in pts]
         color = COLORS.get((a, v))
@@ -301,8 +302,7 @@ def figure(cs: Mapping[Method, list[Point]], task: str, n_agents: int):
     ax.set_ylabel("normalised score (IQM over seeds, 95% CI)")
     ax.set_title(f"{task}, N = {n_agents}: score against the number of demonstrations", fontsize=10)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
+    fig.legend(fontsize=8, loc="outside right upper")
     return fig
 
 

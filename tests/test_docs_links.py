@@ -23,14 +23,14 @@ def markdown_files() -> list[Path]:
     return [ROOT / p for p in out.stdout.split()]
 
 
-def broken_links(page: Path) -> list[str]:
-    """The relative links of one page that do not resolve inside the repository: 'TARGET (why)'."""
+def broken_links(page: Path, root: Path = ROOT) -> list[str]:
+    """The relative links of one page that do not resolve inside the repository `root`: 'TARGET (why)'."""
     bad = []
     for target in LINK.findall(FENCE.sub("", page.read_text())):
         if re.match(r"^[a-z][a-z0-9+.-]*:", target) or target.startswith("#"):
             continue  # a URL or an anchor on the same page
         path = (page.parent / target.split("#")[0]).resolve()
-        if not path.is_relative_to(ROOT):
+        if not path.is_relative_to(root):
             bad.append(f"{target} (outside the repository)")
         elif not path.exists():
             bad.append(f"{target} (missing)")
@@ -44,11 +44,10 @@ def test_every_relative_link_resolves():
     assert not bad, bad
 
 
-def test_a_missing_or_outside_target_is_found(tmp_path, monkeypatch):
-    monkeypatch.setattr("test_docs_links.ROOT", tmp_path)
+def test_a_missing_or_outside_target_is_found(tmp_path):
     (tmp_path / "docs").mkdir()
     (tmp_path / "docs" / "there.md").write_text("x")
     page = tmp_path / "docs" / "page.md"
     page.write_text("[ok](there.md) [anchor](#a) [web](https://example.org) [gone](gone.md#x)\n"
                     "![up](../../elsewhere.png)\n```sh\n[not a link](in-code.md)\n```\n")
-    assert broken_links(page) == ["gone.md#x (missing)", "../../elsewhere.png (outside the repository)"]
+    assert broken_links(page, tmp_path) == ["gone.md#x (missing)", "../../elsewhere.png (outside the repository)"]

@@ -108,12 +108,11 @@ def curves(runs: Sequence[Mapping[str, Any]], task: str, n_agents: int) -> dict[
     out: dict[Method, list[Point]] = {}
     for (a, v, d), rs in sorted(by.items()):
         scores = _vals(rs, "normalized_score")
-        train = [m.get("cell", {}).get("train_s") for m in rs]
-        train = [t for t in train if isinstance(t, (int, float))]
+        train = finite([m.get("cell", {}).get("train_s") for m in rs])
         retrained = _vals([m["retrained"] for m in rs if isinstance(m.get("retrained"), dict)], "normalized_score")
         out.setdefault((a, v), []).append(Point(d, scores, iqm(scores), iqm_ci(scores), _vals(rs, "return_mean"),
                                                 iqm(_vals(rs, "reward_pearson_expert")),
-                                                float(np.mean(train)) if train else math.nan, retrained,
+                                                float(train.mean()) if train.size else math.nan, retrained,
                                                 cost(rs).mean_cpu_s))
     return dict(sorted(out.items(), key=lambda kv: (ALGOS.index(kv[0][0]), VARIANTS.index(kv[0][1]))))
 

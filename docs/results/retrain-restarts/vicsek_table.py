@@ -10,8 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-from sgf_cli.evaluation.stats import mean_diff_ci, rank_p
-from sgf_cli.evaluation.study import iqm
+from sgf_cli.evaluation.stats import iqm, mean_diff_ci, rank_p
 
 root = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/results/retrain-restarts") / "cells"
 scores: dict[str, list[float]] = {"none": [], "sad": []}
